@@ -1,0 +1,676 @@
+"""The scan → state → wheel-command contract: the one path shared by simulator and robot.
+
+Everything that turns a LiDAR scan into the policy's input, or the policy's output into wheel
+commands, is here and nowhere else. The simulator, training, export checks, bag replay and the
+ROS 2 node all call these functions. The exact definition is in ``docs/contract.md``.
+
+Numpy only: importing this module never imports torch, pymunk, gymnasium or rclpy.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.profiles import DEFAULT_PROFILE, RobotProfile, load_profile
+
+CONTRACT_VERSION = "1.0"
+N_SECTORS = 9
+FRONTAL_FOV_RAD = math.pi
+#: Bearings within this many radians of a sector boundary count as on it (float64 round-off).
+BOUNDARY_TOLERANCE_RAD = 1e-9
+
+FloatArray = npt.NDArray[np.float32]
+
+#: Names of the state vector's entries, in order.
+STATE_LAYOUT: tuple[str, ...] = (
+    *(f"sector_{k}" for k in range(N_SECTORS)),
+    "goal_distance",
+    "goal_bearing_sin",
+    "goal_bearing_cos",
+    "prev_action_left",
+    "prev_action_right",
+)
+STATE_DIM = len(STATE_LAYOUT)
+ACTION_DIM = 2
+
+
+class LaserScanLike(Protocol):
+    """Any object with sensor_msgs/LaserScan's fields (rclpy, rosbags, or our own)."""
+
+    angle_min: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    ranges: Any
+
+
+@dataclass
+class Scan:
+    """A plain LaserScan-shaped record: what the simulator produces and tests build."""
+
+    angle_min: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    ranges: Any
+    angle_max: float = float("nan")
+    frame_id: str = "base_scan"
+
+
+@dataclass(frozen=True)
+class SectorSpec:
+    """How a scan becomes sectors: the ``spec`` argument of :func:`scan_to_sectors`.
+
+    Attributes:
+        max_range_m: distances are capped here; "no return" (+inf) reads as this value.
+        mount_yaw_rad: yaw of the LiDAR frame in the robot's base frame (REP 103, CCW > 0).
+    """
+
+    max_range_m: float = 3.5
+    mount_yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.max_range_m) or self.max_range_m <= 0:
+            raise MaplessRuntimeError(
+                f"SectorSpec.max_range_m must be a finite number > 0, got {self.max_range_m!r}"
+            )
+        if not math.isfinite(self.mount_yaw_rad):
+            raise MaplessRuntimeError(
+                f"SectorSpec.mount_yaw_rad must be finite, got {self.mount_yaw_rad!r}"
+            )
+
+
+@dataclass(frozen=True)
+class Sectors:
+    """The result of reducing one scan (or a batch) to sectors.
+
+    Attributes:
+        distances: metres, float32, shape (9,) or (N, 9); always finite, in [0, max_range].
+        blind: True where a sector had no beam with a distance (then its value is max_range).
+        fault: True where every sector is blind: no valid frontal beam, the controller stops.
+    """
+
+    distances: FloatArray
+    blind: npt.NDArray[np.bool_]
+    fault: npt.NDArray[np.bool_] | bool
+
+
+@dataclass(frozen=True)
+class SectorLayout:
+    """Which beam falls in which sector, for one scan geometry (cached per geometry)."""
+
+    n_beams: int
+    sector_of_beam: npt.NDArray[np.int64]  # -1 outside the frontal field
+    order: npt.NDArray[np.int64]  # in-field beam indices grouped by sector
+    starts: npt.NDArray[np.int64]  # reduceat starts into ``order`` for covered sectors
+    covered: npt.NDArray[np.bool_]  # sectors with at least one beam
+
+    @property
+    def uncovered(self) -> list[int]:
+        """Sector indices that no beam of this geometry falls in."""
+        return [int(k) for k in np.flatnonzero(~self.covered)]
+
+
+def wrap_angle(angle: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """Wrap angles (radians) into [−π, π)."""
+    a = np.asarray(angle, dtype=np.float64)
+    return np.asarray(np.mod(a + math.pi, 2.0 * math.pi) - math.pi, dtype=np.float64)
+
+
+def beam_bearings(
+    angle_min: float, angle_increment: float, n_beams: int, mount_yaw_rad: float = 0.0
+) -> npt.NDArray[np.float64]:
+    """Bearing of every beam in the base frame: angle_min + i·increment + mount_yaw, wrapped."""
+    i = np.arange(n_beams, dtype=np.float64)
+    return wrap_angle(float(angle_min) + i * float(angle_increment) + float(mount_yaw_rad))
+
+
+def _check_geometry_numbers(angle_min: float, angle_increment: float, n_beams: int) -> None:
+    if n_beams <= 0:
+        raise MaplessRuntimeError("scan has no beams: expected a non-empty 'ranges', got 0 values")
+    if not math.isfinite(angle_min):
+        raise MaplessRuntimeError(f"scan angle_min must be finite, got {angle_min!r}")
+    if not math.isfinite(angle_increment) or angle_increment == 0.0:
+        raise MaplessRuntimeError(
+            f"scan angle_increment must be finite and non-zero, got {angle_increment!r}"
+        )
+
+
+@functools.lru_cache(maxsize=64)
+def sector_layout(
+    angle_min: float, angle_increment: float, n_beams: int, mount_yaw_rad: float = 0.0
+) -> SectorLayout:
+    """Assign each beam of a scan geometry to one of the 9 frontal sectors (or none).
+
+    Sector k covers bearings [−π/2 + kπ/9, −π/2 + (k+1)π/9); the last one also includes +π/2.
+    """
+    _check_geometry_numbers(angle_min, angle_increment, n_beams)
+    bearings = beam_bearings(angle_min, angle_increment, n_beams, mount_yaw_rad)
+    width = FRONTAL_FOV_RAD / N_SECTORS
+    half = FRONTAL_FOV_RAD / 2.0
+    tol = BOUNDARY_TOLERANCE_RAD
+    position = (bearings + half + tol) / width
+    sector = np.floor(position).astype(np.int64)
+    # The closed right end: bearing within tol above +π/2 belongs to the last sector.
+    sector[(sector == N_SECTORS) & (bearings <= half + tol)] = N_SECTORS - 1
+    inside = (bearings >= -half - tol) & (bearings <= half + tol)
+    sector = np.where(inside & (sector >= 0) & (sector < N_SECTORS), sector, -1)
+    in_field = np.flatnonzero(sector >= 0)
+    order = in_field[np.argsort(sector[in_field], kind="stable")]
+    counts = np.bincount(sector[in_field], minlength=N_SECTORS)
+    covered = counts > 0
+    boundaries = np.concatenate(([0], np.cumsum(counts)[:-1]))
+    starts = boundaries[covered].astype(np.int64)
+    sector.setflags(write=False)
+    order.setflags(write=False)
+    starts.setflags(write=False)
+    covered.setflags(write=False)
+    return SectorLayout(n_beams, sector, order, starts, covered)
+
+
+def check_scan_geometry(
+    angle_min: float,
+    angle_increment: float,
+    n_beams: int,
+    spec: SectorSpec | None = None,
+) -> SectorLayout:
+    """Check at configuration time that a scan geometry covers all 9 frontal sectors.
+
+    Raises:
+        MaplessRuntimeError: naming the uncovered sectors and their bearing ranges.
+    """
+    spec = spec or SectorSpec()
+    layout = sector_layout(
+        float(angle_min), float(angle_increment), int(n_beams), float(spec.mount_yaw_rad)
+    )
+    if layout.uncovered:
+        width = 180.0 / N_SECTORS
+        spans = ", ".join(
+            f"sector {k} [{-90 + k * width:+.0f}°, {-90 + (k + 1) * width:+.0f}°)"
+            for k in layout.uncovered
+        )
+        last = angle_min + (n_beams - 1) * angle_increment
+        raise MaplessRuntimeError(
+            "scan does not cover the frontal 180°: no beam falls in "
+            f"{spans}. The scan has {n_beams} beams from {math.degrees(angle_min):.1f}° to "
+            f"{math.degrees(last):.1f}° (step {math.degrees(angle_increment):.3f}°) with mount "
+            f"yaw {math.degrees(spec.mount_yaw_rad):.1f}°; check the driver's angle settings "
+            "and the mount_yaw parameter"
+        )
+    return layout
+
+
+def _as_float(scan: Any, name: str) -> float:
+    try:
+        value = getattr(scan, name)
+    except AttributeError:
+        raise MaplessRuntimeError(
+            f"expected a LaserScan-like object with field {name!r}; got a "
+            f"{type(scan).__name__} without it"
+        ) from None
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise MaplessRuntimeError(
+            f"scan field {name!r} must be a number, got {type(value).__name__} {value!r}"
+        ) from None
+
+
+def _ranges_array(ranges: Any) -> npt.NDArray[np.float32]:
+    if isinstance(ranges, str | bytes):
+        raise MaplessRuntimeError(
+            f"scan 'ranges' must be a sequence of numbers, got {type(ranges).__name__}"
+        )
+    try:
+        arr = np.asarray(ranges, dtype=np.float32)
+    except (TypeError, ValueError):
+        raise MaplessRuntimeError(
+            "scan 'ranges' must be a sequence of numbers (list, array.array or numpy array), "
+            f"got {type(ranges).__name__} that does not convert to float"
+        ) from None
+    if arr.ndim != 1:
+        raise MaplessRuntimeError(
+            f"scan 'ranges' must be one-dimensional, got shape {tuple(arr.shape)}"
+        )
+    return arr
+
+
+def sectors_from_ranges(
+    ranges: npt.ArrayLike,
+    layout: SectorLayout,
+    range_min: float,
+    range_max: float,
+    max_range_m: float,
+) -> Sectors:
+    """Reduce ranges of shape (n_beams,) or (N, n_beams) to sectors, for one geometry.
+
+    This is the single implementation; :func:`compute_sectors` (one scan) and
+    :func:`compute_sectors_batch` (the simulator's batch) both call it.
+    """
+    r = np.asarray(ranges, dtype=np.float32)
+    single = r.ndim == 1
+    r2 = np.atleast_2d(r)
+    if r2.shape[1] != layout.n_beams:
+        raise MaplessRuntimeError(
+            f"ranges have {r2.shape[1]} beams but the scan geometry has {layout.n_beams}"
+        )
+    max_r = np.float32(max_range_m)
+    lo = np.float32(range_min) if math.isfinite(range_min) else np.float32(0.0)
+    hi = np.float32(range_max) if not math.isnan(range_max) else np.float32(np.inf)
+    with np.errstate(invalid="ignore"):
+        finite_valid = (r2 >= lo) & (r2 <= hi) & np.isfinite(r2)
+        dist = np.where(finite_valid, np.minimum(r2, max_r), np.float32(np.inf))
+        dist = np.where(np.isposinf(r2), max_r, dist)
+        dist = np.where(np.isneginf(r2), np.minimum(lo, max_r), dist)
+    n = r2.shape[0]
+    out = np.full((n, N_SECTORS), np.inf, dtype=np.float32)
+    if layout.order.size:
+        grouped = dist[:, layout.order]
+        out[:, layout.covered] = np.minimum.reduceat(grouped, layout.starts, axis=1)
+    blind = ~np.isfinite(out)
+    out[blind] = max_r
+    fault: npt.NDArray[np.bool_] = np.asarray(blind.all(axis=1), dtype=np.bool_)
+    if single:
+        return Sectors(out[0], blind[0], bool(fault[0]))
+    return Sectors(out, blind, fault)
+
+
+def compute_sectors(scan: LaserScanLike, spec: SectorSpec | None = None) -> Sectors:
+    """Reduce one LaserScan-like message to 9 sectors, with blind flags and the fault flag.
+
+    Raises:
+        MaplessRuntimeError: for input that is not a usable scan (missing fields, wrong
+            types, empty ranges, zero or NaN angle_increment, NaN range limits).
+    """
+    spec = spec or SectorSpec()
+    angle_min = _as_float(scan, "angle_min")
+    angle_increment = _as_float(scan, "angle_increment")
+    range_min = _as_float(scan, "range_min")
+    range_max = _as_float(scan, "range_max")
+    if math.isnan(range_min) or math.isnan(range_max):
+        raise MaplessRuntimeError(
+            f"scan range_min/range_max must be numbers, got {range_min!r}/{range_max!r}"
+        )
+    try:
+        raw = scan.ranges
+    except AttributeError:
+        raise MaplessRuntimeError(
+            f"expected a LaserScan-like object with field 'ranges'; got a "
+            f"{type(scan).__name__} without it"
+        ) from None
+    ranges = _ranges_array(raw)
+    layout = sector_layout(angle_min, angle_increment, int(ranges.size), spec.mount_yaw_rad)
+    return sectors_from_ranges(ranges, layout, range_min, range_max, spec.max_range_m)
+
+
+def scan_to_sectors(scan: LaserScanLike, spec: SectorSpec | None = None) -> FloatArray:
+    """The closest distance in each of the 9 frontal sectors, float32 metres, shape (9,).
+
+    Sector 0 is at the robot's right (−90°), sector 8 at its left (+90°). See
+    ``docs/contract.md`` for the exact rules on bearings, invalid readings and blind sectors.
+    """
+    return compute_sectors(scan, spec).distances
+
+
+def compute_sectors_batch(
+    ranges: npt.ArrayLike,
+    angle_min: float,
+    angle_increment: float,
+    range_min: float,
+    range_max: float,
+    spec: SectorSpec | None = None,
+) -> Sectors:
+    """Batched :func:`compute_sectors` for N scans that share one geometry: ranges (N, beams)."""
+    spec = spec or SectorSpec()
+    r = np.asarray(ranges, dtype=np.float32)
+    if r.ndim != 2:
+        raise MaplessRuntimeError(f"batched ranges must be (N, beams), got shape {r.shape}")
+    layout = sector_layout(
+        float(angle_min), float(angle_increment), int(r.shape[1]), float(spec.mount_yaw_rad)
+    )
+    return sectors_from_ranges(r, layout, range_min, range_max, spec.max_range_m)
+
+
+# --------------------------------------------------------------------------- the contract
+
+
+def _round(x: float) -> float:
+    return float(f"{x:.12g}")
+
+
+@dataclass(frozen=True)
+class Contract:
+    """Everything a trained policy depends on; its fingerprint goes into every artifact.
+
+    The sensor's mount yaw is deliberately not part of it: it is a property of one robot's
+    installation, applied before sectors are computed, and the same policy must run on robots
+    whose LiDARs are mounted differently. It lives in :class:`SectorSpec`.
+
+    Attributes:
+        max_range_m: sector distances are capped here and normalized by it.
+        goal_distance_scale_m: goal distance is divided by this and clipped to [0, 1].
+        control_period_s: one policy step per scan at this period (5 Hz = TurtleBot3 LDS-01).
+        robot: the differential-drive profile actions are converted with.
+    """
+
+    max_range_m: float = 3.5
+    goal_distance_scale_m: float = 5.0
+    control_period_s: float = 0.2
+    robot: RobotProfile = field(default_factory=lambda: load_profile(DEFAULT_PROFILE))
+
+    def __post_init__(self) -> None:
+        for name in ("max_range_m", "goal_distance_scale_m", "control_period_s"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+                raise MaplessRuntimeError(f"contract {name} must be finite and > 0, got {value!r}")
+
+    @classmethod
+    def for_profile(cls, profile: str | RobotProfile, **kwargs: Any) -> Contract:
+        """A contract for a robot profile given by name, path or object."""
+        robot = profile if isinstance(profile, RobotProfile) else load_profile(profile)
+        return cls(robot=robot, **kwargs)
+
+    def sector_spec(self, mount_yaw_rad: float = 0.0) -> SectorSpec:
+        """The :class:`SectorSpec` for this contract and a given LiDAR mount yaw."""
+        return SectorSpec(max_range_m=self.max_range_m, mount_yaw_rad=mount_yaw_rad)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every contract parameter, JSON-serializable. This is what gets fingerprinted."""
+        return {
+            "contract_version": CONTRACT_VERSION,
+            "n_sectors": N_SECTORS,
+            "fov_rad": _round(FRONTAL_FOV_RAD),
+            "max_range_m": _round(self.max_range_m),
+            "goal_encoding": "distance/scale clipped to [0,1], sin(bearing), cos(bearing)",
+            "goal_distance_scale_m": _round(self.goal_distance_scale_m),
+            "state_layout": list(STATE_LAYOUT),
+            "action": "left,right wheel rim speed as a fraction of max_wheel_speed, in [-1,1]",
+            "control_period_s": _round(self.control_period_s),
+            "robot": {
+                k: (_round(v) if isinstance(v, float) else v)
+                for k, v in self.robot.to_dict().items()
+            },
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Contract:
+        """Rebuild a contract from :meth:`to_dict` output (e.g. read from an artifact)."""
+        version = data.get("contract_version")
+        if version != CONTRACT_VERSION:
+            raise MaplessRuntimeError(
+                f"artifact was made under contract version {version!r}; this runtime "
+                f"implements {CONTRACT_VERSION!r}"
+            )
+        return cls(
+            max_range_m=float(data["max_range_m"]),
+            goal_distance_scale_m=float(data["goal_distance_scale_m"]),
+            control_period_s=float(data["control_period_s"]),
+            robot=RobotProfile.from_dict(dict(data["robot"])),
+        )
+
+    @property
+    def fingerprint(self) -> str:
+        """sha256 (first 16 hex digits) of the canonical JSON of :meth:`to_dict`."""
+        return fingerprint_of(self.to_dict())
+
+    def diff(self, other: dict[str, Any]) -> list[str]:
+        """Human-readable differences between this contract and another's parameters."""
+        return _diff_dicts(other, self.to_dict(), "")
+
+    def check_matches(self, params: dict[str, Any], fingerprint: str, what: str) -> None:
+        """Refuse an artifact made under another contract, naming each differing parameter.
+
+        Args:
+            params: the contract parameters stored in the artifact.
+            fingerprint: the fingerprint stored in the artifact.
+            what: the artifact, for the message (e.g. ``"policy.onnx"``).
+        """
+        if fingerprint == self.fingerprint and fingerprint_of(params) == fingerprint:
+            return
+        differences = self.diff(params) or [
+            "parameters are equal but the stored fingerprint does not match them "
+            "(the artifact was edited or is corrupt)"
+        ]
+        raise MaplessRuntimeError(
+            f"{what} was made for contract {fingerprint}, but this runtime is configured for "
+            f"contract {self.fingerprint}. Differences (artifact vs runtime): "
+            + "; ".join(differences)
+        )
+
+    # -- state
+
+    def state_bounds(self) -> tuple[FloatArray, FloatArray]:
+        """Elementwise (low, high) of every state the builder can produce."""
+        low = np.zeros(STATE_DIM, dtype=np.float32)
+        high = np.ones(STATE_DIM, dtype=np.float32)
+        low[N_SECTORS + 1 :] = -1.0
+        return low, high
+
+
+def fingerprint_of(params: dict[str, Any]) -> str:
+    """Fingerprint of a contract-parameter dict (canonical JSON, sha256, 16 hex digits)."""
+    canonical = json.dumps(params, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canonical.encode("utf-8")).hexdigest()[:16]
+
+
+def _diff_dicts(a: Any, b: Any, prefix: str) -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out: list[str] = []
+        for key in sorted(set(a) | set(b)):
+            name = f"{prefix}{key}"
+            if key not in a:
+                out.append(f"{name}: missing vs {b[key]!r}")
+            elif key not in b:
+                out.append(f"{name}: {a[key]!r} vs missing")
+            else:
+                out.extend(_diff_dicts(a[key], b[key], name + "."))
+        return out
+    if a != b:
+        return [f"{prefix.rstrip('.')}: {a!r} vs {b!r}"]
+    return []
+
+
+# --------------------------------------------------------------------------- state builder
+
+
+def goal_in_robot_frame(
+    poses: npt.ArrayLike, goals: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Distance (m) and bearing (rad, wrapped, CCW > 0) of goals seen from robot poses.
+
+    Args:
+        poses: (..., 3) robot x, y, yaw in the odometry frame.
+        goals: (..., 2) goal x, y in the same frame.
+    """
+    p = np.asarray(poses, dtype=np.float64)
+    g = np.asarray(goals, dtype=np.float64)
+    dx = g[..., 0] - p[..., 0]
+    dy = g[..., 1] - p[..., 1]
+    distance = np.hypot(dx, dy)
+    bearing = wrap_angle(np.arctan2(dy, dx) - p[..., 2])
+    return distance, bearing
+
+
+def build_states(
+    sectors: npt.ArrayLike,
+    poses: npt.ArrayLike,
+    goals: npt.ArrayLike,
+    prev_actions: npt.ArrayLike,
+    contract: Contract,
+) -> FloatArray:
+    """The policy input for a batch: (N, 14) float32. Layout in :data:`STATE_LAYOUT`.
+
+    Args:
+        sectors: (N, 9) sector distances in metres (from :func:`compute_sectors`).
+        poses: (N, 3) robot x, y, yaw in the odometry frame.
+        goals: (N, 2) goal x, y in the odometry frame.
+        prev_actions: (N, 2) the previous action sent (left, right, in [−1, 1]).
+    """
+    s = np.asarray(sectors, dtype=np.float64)
+    prev = np.asarray(prev_actions, dtype=np.float64)
+    if s.ndim != 2 or s.shape[1] != N_SECTORS:
+        raise MaplessRuntimeError(f"sectors must be (N, {N_SECTORS}), got shape {s.shape}")
+    if prev.shape != (s.shape[0], ACTION_DIM):
+        raise MaplessRuntimeError(
+            f"prev_actions must be ({s.shape[0]}, {ACTION_DIM}), got shape {prev.shape}"
+        )
+    distance, bearing = goal_in_robot_frame(poses, goals)
+    if distance.shape != (s.shape[0],):
+        raise MaplessRuntimeError(
+            f"poses (N, 3) and goals (N, 2) must match {s.shape[0]} sector rows"
+        )
+    state = np.empty((s.shape[0], STATE_DIM), dtype=np.float64)
+    state[:, :N_SECTORS] = np.clip(s / contract.max_range_m, 0.0, 1.0)
+    state[:, N_SECTORS] = np.clip(distance / contract.goal_distance_scale_m, 0.0, 1.0)
+    state[:, N_SECTORS + 1] = np.sin(bearing)
+    state[:, N_SECTORS + 2] = np.cos(bearing)
+    state[:, N_SECTORS + 3 :] = np.clip(np.nan_to_num(prev, nan=0.0), -1.0, 1.0)
+    if not np.isfinite(state).all():
+        raise MaplessRuntimeError(
+            "state is not finite: check the pose and goal (NaN or inf in odometry or goal)"
+        )
+    return np.asarray(state, dtype=np.float32)
+
+
+def build_state(
+    sectors: npt.ArrayLike,
+    pose: Sequence[float] | npt.ArrayLike,
+    goal: Sequence[float] | npt.ArrayLike,
+    prev_action: Sequence[float] | npt.ArrayLike,
+    contract: Contract,
+) -> FloatArray:
+    """The policy input for one step: (14,) float32. See :func:`build_states`."""
+    states = build_states(
+        np.asarray(sectors, dtype=np.float64).reshape(1, -1),
+        np.asarray(pose, dtype=np.float64).reshape(1, 3),
+        np.asarray(goal, dtype=np.float64).reshape(1, 2),
+        np.asarray(prev_action, dtype=np.float64).reshape(1, ACTION_DIM),
+        contract,
+    )
+    return states[0]
+
+
+# --------------------------------------------------------------------------- action → command
+
+
+@dataclass(frozen=True)
+class WheelCommands:
+    """Commands for N robots (or one, with shape-() arrays), all finite and within limits.
+
+    Attributes:
+        action: the sanitized action actually commanded, (..., 2) in [−1, 1].
+        wheel_mps: left, right wheel rim speeds (m/s), (..., 2).
+        wheel_radps: left, right wheel angular velocities (rad/s), (..., 2), for ros2_control.
+        linear_x: body forward speed (m/s), geometry_msgs/Twist linear.x.
+        angular_z: body yaw rate (rad/s), geometry_msgs/Twist angular.z.
+    """
+
+    action: npt.NDArray[np.float64]
+    wheel_mps: npt.NDArray[np.float64]
+    wheel_radps: npt.NDArray[np.float64]
+    linear_x: npt.NDArray[np.float64]
+    angular_z: npt.NDArray[np.float64]
+
+
+def sanitize_actions(actions: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """NaN becomes 0 (stop), ±inf and everything else is clipped to [−1, 1]."""
+    a = np.asarray(actions, dtype=np.float64)
+    if a.shape[-1:] != (ACTION_DIM,):
+        raise MaplessRuntimeError(
+            f"actions must have last dimension {ACTION_DIM} (left, right), got shape {a.shape}"
+        )
+    return np.clip(np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
+
+
+def actions_to_commands(actions: npt.ArrayLike, robot: RobotProfile) -> WheelCommands:
+    """Convert policy actions (..., 2) to wheel and body commands by differential drive.
+
+    left/right rim speed = action · max_wheel_speed; v = (vl + vr)/2; ω = (vr − vl)/separation.
+    The twist is then limited to the profile's published max_linear/max_angular (scaling the
+    common and differential parts separately) and the wheels recomputed from it, so wheels and
+    twist always describe the same motion.
+    """
+    a = sanitize_actions(actions)
+    wheels = a * robot.max_wheel_speed_mps
+    v = 0.5 * (wheels[..., 0] + wheels[..., 1])
+    w = (wheels[..., 1] - wheels[..., 0]) / robot.wheel_separation_m
+    v = np.clip(v, -robot.max_linear_mps, robot.max_linear_mps)
+    w = np.clip(w, -robot.max_angular_radps, robot.max_angular_radps)
+    half = 0.5 * w * robot.wheel_separation_m
+    wheel_mps = np.stack([v - half, v + half], axis=-1)
+    wheel_mps = np.clip(wheel_mps, -robot.max_wheel_speed_mps, robot.max_wheel_speed_mps)
+    return WheelCommands(
+        action=wheel_mps / robot.max_wheel_speed_mps,
+        wheel_mps=wheel_mps,
+        wheel_radps=wheel_mps / robot.wheel_radius_m,
+        linear_x=0.5 * (wheel_mps[..., 0] + wheel_mps[..., 1]),
+        angular_z=(wheel_mps[..., 1] - wheel_mps[..., 0]) / robot.wheel_separation_m,
+    )
+
+
+def action_to_command(
+    action: Sequence[float] | npt.ArrayLike, robot: RobotProfile
+) -> WheelCommands:
+    """:func:`actions_to_commands` for one action; fields are 0-d / (2,) arrays."""
+    a = np.asarray(action, dtype=np.float64).reshape(ACTION_DIM)
+    return actions_to_commands(a, robot)
+
+
+def zero_command(robot: RobotProfile) -> WheelCommands:
+    """The stop command."""
+    return action_to_command((0.0, 0.0), robot)
+
+
+def contract_summary(contract: Contract) -> dict[str, Any]:
+    """Short description for logs and reports."""
+    return {
+        "fingerprint": contract.fingerprint,
+        "version": CONTRACT_VERSION,
+        "robot": contract.robot.name,
+        "max_range_m": contract.max_range_m,
+        "control_period_s": contract.control_period_s,
+        "state_dim": STATE_DIM,
+    }
+
+
+__all__ = [
+    "ACTION_DIM",
+    "CONTRACT_VERSION",
+    "N_SECTORS",
+    "STATE_DIM",
+    "STATE_LAYOUT",
+    "Contract",
+    "LaserScanLike",
+    "Scan",
+    "SectorLayout",
+    "SectorSpec",
+    "Sectors",
+    "WheelCommands",
+    "action_to_command",
+    "actions_to_commands",
+    "beam_bearings",
+    "build_state",
+    "build_states",
+    "check_scan_geometry",
+    "compute_sectors",
+    "compute_sectors_batch",
+    "contract_summary",
+    "fingerprint_of",
+    "goal_in_robot_frame",
+    "sanitize_actions",
+    "scan_to_sectors",
+    "sector_layout",
+    "sectors_from_ranges",
+    "wrap_angle",
+    "zero_command",
+]
