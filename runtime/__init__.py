@@ -32,6 +32,23 @@ from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.profiles import RobotProfile, available_profiles, load_profile
 from mapless.runtime.version import __version__
 
+# Heavier pieces load on first use, so `import mapless.runtime` stays cheap.
+_LAZY = {
+    "OnnxPolicy": "mapless.runtime.onnx_policy",
+    "Controller": "mapless.runtime.controller",
+    "ControllerConfig": "mapless.runtime.controller",
+    "StepResult": "mapless.runtime.controller",
+}
+
+
+def __getattr__(name: str) -> object:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'mapless.runtime' has no attribute {name!r}")
+
+
 __all__ = [
     "ACTION_DIM",
     "CONTRACT_VERSION",

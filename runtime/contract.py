@@ -557,7 +557,8 @@ def build_state(
         np.asarray(prev_action, dtype=np.float64).reshape(1, ACTION_DIM),
         contract,
     )
-    return states[0]
+    state: FloatArray = states[0]
+    return state
 
 
 # --------------------------------------------------------------------------- action → command
