@@ -38,6 +38,8 @@ _LAZY = {
     "Controller": "mapless.runtime.controller",
     "ControllerConfig": "mapless.runtime.controller",
     "StepResult": "mapless.runtime.controller",
+    "ControllerState": "mapless.runtime.controller",
+    "Fault": "mapless.runtime.controller",
 }
 
 
