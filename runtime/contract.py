@@ -26,8 +26,11 @@ from mapless.runtime.profiles import DEFAULT_PROFILE, RobotProfile, load_profile
 CONTRACT_VERSION = "1.0"
 N_SECTORS = 9
 FRONTAL_FOV_RAD = math.pi
-#: Bearings within this many radians of a sector boundary count as on it (float64 round-off).
-BOUNDARY_TOLERANCE_RAD = 1e-9
+#: Bearings within this many radians of a sector boundary count as on it. LaserScan angles are
+#: float32: rounding angle_min and angle_increment moves a nominal boundary beam by up to ~1e-6
+#: rad (e.g. a 1° Neato scan's −90° beam arrives at −π/2 − 1e-7). 1e-5 rad absorbs that and is
+#: still ~100x finer than any real LiDAR's beam spacing.
+BOUNDARY_TOLERANCE_RAD = 1e-5
 
 FloatArray = npt.NDArray[np.float32]
 
@@ -218,6 +221,10 @@ def _as_float(scan: Any, name: str) -> float:
             f"expected a LaserScan-like object with field {name!r}; got a "
             f"{type(scan).__name__} without it"
         ) from None
+    if isinstance(value, str | bytes):
+        raise MaplessRuntimeError(
+            f"scan field {name!r} must be a number, got {type(value).__name__} {value!r}"
+        )
     try:
         return float(value)
     except (TypeError, ValueError):
@@ -226,13 +233,24 @@ def _as_float(scan: Any, name: str) -> float:
         ) from None
 
 
+def _to_float32(ranges: Any) -> npt.NDArray[np.float32]:
+    """Ranges as float32 (LaserScan's type); finite values beyond float32 become NaN, not inf."""
+    arr = np.asarray(ranges)
+    if arr.dtype == np.float32:
+        return arr
+    wide = np.array(arr, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        wide[np.isfinite(wide) & (np.abs(wide) > np.finfo(np.float32).max)] = np.nan
+    return wide.astype(np.float32)
+
+
 def _ranges_array(ranges: Any) -> npt.NDArray[np.float32]:
     if isinstance(ranges, str | bytes):
         raise MaplessRuntimeError(
             f"scan 'ranges' must be a sequence of numbers, got {type(ranges).__name__}"
         )
     try:
-        arr = np.asarray(ranges, dtype=np.float32)
+        arr = _to_float32(ranges)
     except (TypeError, ValueError):
         raise MaplessRuntimeError(
             "scan 'ranges' must be a sequence of numbers (list, array.array or numpy array), "
@@ -257,7 +275,7 @@ def sectors_from_ranges(
     This is the single implementation; :func:`compute_sectors` (one scan) and
     :func:`compute_sectors_batch` (the simulator's batch) both call it.
     """
-    r = np.asarray(ranges, dtype=np.float32)
+    r = _to_float32(ranges)
     single = r.ndim == 1
     r2 = np.atleast_2d(r)
     if r2.shape[1] != layout.n_beams:
@@ -265,7 +283,8 @@ def sectors_from_ranges(
             f"ranges have {r2.shape[1]} beams but the scan geometry has {layout.n_beams}"
         )
     max_r = np.float32(max_range_m)
-    lo = np.float32(range_min) if math.isfinite(range_min) else np.float32(0.0)
+    # Distances are never negative, whatever range_min a driver reports.
+    lo = np.float32(max(range_min, 0.0)) if math.isfinite(range_min) else np.float32(0.0)
     hi = np.float32(range_max) if not math.isnan(range_max) else np.float32(np.inf)
     with np.errstate(invalid="ignore"):
         finite_valid = (r2 >= lo) & (r2 <= hi) & np.isfinite(r2)
@@ -332,7 +351,7 @@ def compute_sectors_batch(
 ) -> Sectors:
     """Batched :func:`compute_sectors` for N scans that share one geometry: ranges (N, beams)."""
     spec = spec or SectorSpec()
-    r = np.asarray(ranges, dtype=np.float32)
+    r = _to_float32(ranges)
     if r.ndim != 2:
         raise MaplessRuntimeError(f"batched ranges must be (N, beams), got shape {r.shape}")
     layout = sector_layout(
@@ -397,7 +416,7 @@ class Contract:
             "action": "left,right wheel rim speed as a fraction of max_wheel_speed, in [-1,1]",
             "control_period_s": _round(self.control_period_s),
             "robot": {
-                k: (_round(v) if isinstance(v, float) else v)
+                k: (_round(float(v)) if isinstance(v, int | float) else v)
                 for k, v in self.robot.to_dict().items()
             },
         }
@@ -585,7 +604,13 @@ class WheelCommands:
 
 def sanitize_actions(actions: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """NaN becomes 0 (stop), ±inf and everything else is clipped to [−1, 1]."""
-    a = np.asarray(actions, dtype=np.float64)
+    try:
+        a = np.asarray(actions, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise MaplessRuntimeError(
+            f"actions must be numbers (..., {ACTION_DIM}), got {type(actions).__name__} "
+            "that does not convert to float"
+        ) from None
     if a.shape[-1:] != (ACTION_DIM,):
         raise MaplessRuntimeError(
             f"actions must have last dimension {ACTION_DIM} (left, right), got shape {a.shape}"

@@ -66,7 +66,7 @@ class RobotProfile:
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (JSON-serializable) of every field."""
         data = dataclasses.asdict(self)
-        data["footprint"] = [list(p) for p in self.footprint]
+        data["footprint"] = [[float(x), float(y)] for x, y in self.footprint]
         return data
 
     @classmethod
