@@ -1,0 +1,218 @@
+"""Checkpoints: atomic to write, safe to load, tied to the contract they were trained under.
+
+A checkpoint is a ``torch.save`` of a dict holding only tensors and primitive containers, so it
+loads with ``torch.load(weights_only=True)`` and is never unpickled as arbitrary code:
+
+=======================  ==========================================================
+key                      content
+=======================  ==========================================================
+``format``               ``"mapless.train.checkpoint"``
+``format_version``       :data:`FORMAT_VERSION`
+``model_config``         :class:`~mapless.train.models.ModelConfig` as a dict
+``model_state``          the ActorCritic state dict (includes the obs normalizer)
+``optimizer_state``      the optimizer state dict, or ``None``
+``config``               the resolved training config (dict), or ``{}``
+``contract``             ``Contract().to_dict()`` of the training run
+``contract_fingerprint`` ``Contract().fingerprint``
+``versions``             python, torch, numpy, gymnasium, mapless versions
+``git_commit``           :func:`mapless.runtime.version.git_commit`
+``global_step``          environment steps done
+``extra``                anything else the trainer needs to resume (RNG states, counters)
+=======================  ==========================================================
+
+Writes go to a temporary file in the same directory, are fsynced and then ``os.replace``-d over
+the target, so a crash or kill never leaves a half-written checkpoint under the final name.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import tempfile
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mapless.runtime.contract import Contract
+from mapless.runtime.version import __version__, git_commit
+from mapless.train.errors import TrainError
+from mapless.train.models import ActorCritic, ModelConfig
+
+FORMAT = "mapless.train.checkpoint"
+FORMAT_VERSION = 1
+REQUIRED_KEYS = ("format", "format_version", "model_config", "model_state", "contract")
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of what produced an artifact (python, torch, numpy, gymnasium, mapless)."""
+    versions = {
+        "python": platform.python_version(),
+        "torch": str(torch.__version__),
+        "numpy": str(np.__version__),
+        "mapless": str(__version__),
+    }
+    try:
+        versions["gymnasium"] = metadata.version("gymnasium")
+    except metadata.PackageNotFoundError:
+        versions["gymnasium"] = "not installed"
+    return versions
+
+
+def build_checkpoint(
+    model: ActorCritic,
+    optimizer: torch.optim.Optimizer | None = None,
+    config: dict[str, Any] | None = None,
+    global_step: int = 0,
+    contract: Contract | None = None,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The checkpoint dict for a model (see the module docstring for its keys)."""
+    contract = contract or Contract()
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "model_config": model.config.to_dict(),
+        "model_state": {k: v.detach().clone() for k, v in model.state_dict().items()},
+        "optimizer_state": optimizer.state_dict() if optimizer is not None else None,
+        "config": dict(config or {}),
+        "contract": contract.to_dict(),
+        "contract_fingerprint": contract.fingerprint,
+        "versions": package_versions(),
+        "git_commit": git_commit(),
+        "global_step": int(global_step),
+        "extra": dict(extra or {}),
+    }
+
+
+def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> Path:
+    """``torch.save`` to a temp file beside ``path``, fsync, then atomically replace ``path``."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            torch.save(obj, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp_name, target)
+    except BaseException:
+        try:
+            os.unlink(tmp_name)
+        except FileNotFoundError:
+            pass
+        raise
+    try:  # make the rename itself durable
+        dir_fd = os.open(target.parent, os.O_RDONLY)
+    except OSError:
+        return target
+    try:
+        os.fsync(dir_fd)
+    except OSError:
+        pass
+    finally:
+        os.close(dir_fd)
+    return target
+
+
+def save_checkpoint(
+    path: str | os.PathLike[str],
+    model: ActorCritic,
+    optimizer: torch.optim.Optimizer | None = None,
+    config: dict[str, Any] | None = None,
+    global_step: int = 0,
+    contract: Contract | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write a checkpoint atomically; returns its path."""
+    checkpoint = build_checkpoint(model, optimizer, config, global_step, contract, extra)
+    return atomic_torch_save(checkpoint, path)
+
+
+def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Load a checkpoint dict safely (``weights_only=True``) and check its structure."""
+    p = Path(path)
+    if not p.is_file():
+        raise TrainError(
+            f"checkpoint {p} does not exist (expected a .pt file written by `mapless train`)"
+        )
+    try:
+        data = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for truncated/garbage/unsafe files
+        raise TrainError(
+            f"checkpoint {p} could not be read as a safe torch checkpoint "
+            f"(truncated, corrupt, or containing pickled code): {type(exc).__name__}: "
+            f"{str(exc).splitlines()[0] if str(exc) else ''}"
+        ) from exc
+    if not isinstance(data, dict):
+        raise TrainError(f"checkpoint {p} holds a {type(data).__name__}, expected a dict")
+    if data.get("format") != FORMAT:
+        raise TrainError(
+            f"{p} is not a mapless checkpoint: format is {data.get('format')!r}, expected "
+            f"{FORMAT!r}"
+        )
+    missing = [k for k in REQUIRED_KEYS if k not in data]
+    if missing:
+        raise TrainError(f"checkpoint {p} lacks keys {missing}")
+    if data["format_version"] > FORMAT_VERSION:
+        raise TrainError(
+            f"checkpoint {p} has format version {data['format_version']}, newer than this "
+            f"mapless ({FORMAT_VERSION}); upgrade mapless"
+        )
+    return data
+
+
+def check_contract(checkpoint: dict[str, Any], contract: Contract, what: str) -> None:
+    """Refuse a checkpoint made under another contract (raises ``MaplessRuntimeError``)."""
+    params = checkpoint.get("contract")
+    fingerprint = checkpoint.get("contract_fingerprint", "")
+    if not isinstance(params, dict):
+        raise TrainError(f"{what} has no contract parameters; cannot check it against the runtime")
+    contract.check_matches(params, str(fingerprint), what)
+
+
+def model_from_checkpoint(checkpoint: dict[str, Any], what: str = "checkpoint") -> ActorCritic:
+    """Rebuild the ActorCritic stored in a checkpoint dict (in eval mode)."""
+    try:
+        config = ModelConfig.from_dict(dict(checkpoint["model_config"]))
+        model = ActorCritic(config)
+        model.load_state_dict(checkpoint["model_state"])
+    except (RuntimeError, TypeError, KeyError) as exc:
+        raise TrainError(f"{what}: model state does not fit its model config: {exc}") from exc
+    model.eval()
+    return model
+
+
+def load_checkpoint(
+    path: str | os.PathLike[str], contract: Contract | None = None
+) -> tuple[ActorCritic, dict[str, Any]]:
+    """Load a checkpoint: (model in eval mode, checkpoint dict).
+
+    Args:
+        path: the ``.pt`` file.
+        contract: the contract the caller runs under (default ``Contract()``); a checkpoint
+            made under another contract is refused with a message naming the differences.
+
+    Raises:
+        TrainError: missing, corrupt or foreign file, or state that does not fit the model.
+        MaplessRuntimeError: contract mismatch (from ``Contract.check_matches``).
+    """
+    checkpoint = read_checkpoint(path)
+    check_contract(checkpoint, contract or Contract(), str(path))
+    return model_from_checkpoint(checkpoint, str(path)), checkpoint
+
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "atomic_torch_save",
+    "build_checkpoint",
+    "check_contract",
+    "load_checkpoint",
+    "model_from_checkpoint",
+    "package_versions",
+    "read_checkpoint",
+    "save_checkpoint",
+]
