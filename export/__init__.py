@@ -1,0 +1,1 @@
+"""mapless.export (being built)."""

@@ -1,0 +1,1 @@
+"""mapless.sim (being built)."""
