@@ -18,7 +18,7 @@ from mapless.runtime.version import __version__
 
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("mapless.runtime.demo", "the whole pipeline on example data (what `make demo` runs)"),
+    "demo": ("mapless.export.demo", "the whole pipeline on example data (what `make demo` runs)"),
     "contract": ("mapless.runtime.contract_cli", "print the contract, or sectors of a bag"),
     "sim": ("mapless.sim.cli", "roll out a policy in the simulator and write a PNG or GIF"),
     "train": ("mapless.train.cli", "train a PPO policy"),
