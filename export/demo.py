@@ -1,0 +1,90 @@
+"""``mapless demo``: the whole pipeline on the shipped policy and example data.
+
+What ``make demo`` runs. Every step uses the same public functions as the individual
+subcommands, and writes into ``--out`` (default ``out/demo``):
+
+1. the contract, and what it makes of the example recording's scans;
+2. the shipped policy evaluated in the simulator (held-out procedural layouts);
+3. the shipped checkpoint exported to ONNX, verified, and inspected;
+4. an episode rendered to a GIF;
+5. replay of the example recording (and the real ones in ../shared/data when present);
+6. a closed loop: simulator and ROS 2 node talking over localhost DDS until the goal;
+7. a latency report against the real-time targets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from mapless.runtime.version import REPO_ROOT
+
+logger = logging.getLogger(__name__)
+
+PRETRAINED_DIR = REPO_ROOT / "train" / "pretrained"
+EXAMPLE_BAG = REPO_ROOT / "tests" / "fixtures" / "example_bag"
+SHARED_BAGS = REPO_ROOT.parent / "shared" / "data" / "bags"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Add the subcommand's options."""
+    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    parser.add_argument("--episodes", type=int, default=50, help="evaluation episodes")
+    parser.add_argument(
+        "--skip", action="append", default=[], help="skip a step by name (repeatable)"
+    )
+
+
+def _banner(number: int, title: str) -> None:
+    print(f"\n[{number}/7] {title}", flush=True)
+
+
+def step_contract(out: Path) -> dict[str, Any]:
+    """The contract's fingerprint and the example recording's sectors."""
+    from mapless.runtime.contract import Contract
+    from mapless.runtime.contract_cli import bag_sector_report
+
+    contract = Contract()
+    print(f"  contract {contract.fingerprint}: robot {contract.robot.name}, 9 sectors, ")
+    print(f"  max range {contract.max_range_m} m, control period {contract.control_period_s} s")
+    report = bag_sector_report(EXAMPLE_BAG, contract, 0.0, None, 3)
+    print(f"  example bag: {report['scans']} scans on {report['topic']}; first sectors (m):")
+    for row in report["first_sectors_m"]:
+        print("   ", " ".join(f"{d:5.2f}" for d in row))
+    return {"fingerprint": contract.fingerprint, "example_scans": report["scans"]}
+
+
+STEPS: list[tuple[str, str, Callable[..., dict[str, Any]]]] = [
+    ("contract", "contract and example scans", step_contract),
+]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run every step; a failing step is reported and the demo exits non-zero."""
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    failed: list[str] = []
+    t_start = time.perf_counter()
+    for number, (name, title, step) in enumerate(STEPS, start=1):
+        if name in args.skip:
+            print(f"\n[{number}/7] {title}: skipped (--skip {name})")
+            continue
+        _banner(number, title)
+        t0 = time.perf_counter()
+        try:
+            step(out=out, args=args) if "args" in step.__code__.co_varnames else step(out)
+        except Exception as exc:
+            logger.exception("demo step %s failed", name)
+            print(f"  FAILED: {type(exc).__name__}: {exc}")
+            failed.append(name)
+        print(f"  ({time.perf_counter() - t0:.1f} s)")
+    total = time.perf_counter() - t_start
+    print(f"\ndemo finished in {total:.0f} s; outputs in {out.resolve()}")
+    if failed:
+        print(f"failed steps: {', '.join(failed)}")
+        return 1
+    return 0
