@@ -485,7 +485,7 @@ def ppo_update(
         "explained_variance": explained_variance(b_values.numpy(), b_returns.numpy()),
         "learning_rate": float(optimizer.param_groups[0]["lr"]),
         "epochs": float(epochs_done),
-        "action_std": float(model.actor_logstd.exp().mean()),
+        "action_std": float(model.actor_logstd.detach().exp().mean()),
     }
 
 

@@ -1,0 +1,59 @@
+"""``mapless train``: train a PPO policy to the stopping criterion.
+
+Every field of the training config is an option (``mapless train --help``); ``--config FILE``
+starts from a saved ``config.json`` and options override it. ``--resume`` continues the run in
+``--run-dir`` from its ``last.pt``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+from mapless.train.config import TrainConfig, add_config_arguments, config_from_args
+
+log = logging.getLogger(__name__)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="JSON", help="start from this config.json")
+    parser.add_argument(
+        "--resume", action="store_true", help="continue the run in --run-dir from its last.pt"
+    )
+    add_config_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mapless.train.trainer import train
+
+    base = TrainConfig.load(args.config) if args.config else None
+    if args.resume and base is None and args.run_dir:
+        from pathlib import Path
+
+        saved = Path(args.run_dir) / "config.json"
+        if saved.exists():
+            base = TrainConfig.load(saved)
+    options = argparse.Namespace(
+        **{k: v for k, v in vars(args).items() if k not in ("config", "resume", "command")}
+    )
+    config = config_from_args(options, base)
+    result = train(config, resume=args.resume)
+    summary = {
+        "run_dir": result.run_dir,
+        "stopped": result.stopped,
+        "global_step": result.global_step,
+        "episodes": result.episodes,
+        "wall_time_s": round(result.wall_time_s, 1),
+        "env_steps_per_s": round(result.sps, 1),
+        "best_test_accuracy": result.best_success,
+        "steps_to_target": result.steps_to_target,
+        "time_to_target_s": round(result.time_to_target_s, 1),
+    }
+    if result.final_eval:
+        summary["heldout"] = {
+            name: {k: r[k] for k in ("success_rate", "collision_rate", "timeout_rate")}
+            for name, r in result.final_eval["results"].items()
+        }
+    print(json.dumps(summary, indent=2))
+    return 0

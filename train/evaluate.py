@@ -1,0 +1,263 @@
+"""Deterministic evaluation of a policy: the paper's test protocol and the held-out evaluation.
+
+A policy here is any callable mapping observations (N, 14) float32 to actions (N, 2) in
+[−1, 1] — :func:`torch_policy` wraps a model's :meth:`~mapless.train.models.ActorCritic.
+policy_module`, :func:`load_policy` opens a checkpoint or an ONNX file. Episode ``i`` of an
+evaluation with seed ``s`` is the first episode of a vector env reset with ``seed=s + i``
+(Gymnasium's vector convention), so the same (seed, episodes) always means the same episodes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from mapless.train.errors import TrainError
+from mapless.train.models import ActorCritic
+from mapless.train.ppo import (
+    OUTCOME_COLLISION,
+    OUTCOME_GOAL,
+    OUTCOME_TIMEOUT,
+    autoreset_mode,
+    episode_outcome,
+)
+
+log = logging.getLogger(__name__)
+
+Policy = Callable[[npt.NDArray[np.float32]], npt.NDArray[np.float32]]
+#: Upper bound on steps of one evaluation batch (a guard against envs that never finish).
+MAX_EVAL_STEPS = 100_000
+
+
+@dataclass
+class EvalResult:
+    """Figures of one evaluation (rates are fractions of ``episodes``)."""
+
+    episodes: int
+    success_rate: float
+    collision_rate: float
+    timeout_rate: float
+    mean_steps: float
+    mean_return: float
+    seed: int
+    scenario: str = ""
+    outcomes: list[int] = field(default_factory=list)
+    returns: list[float] = field(default_factory=list)
+    lengths: list[int] = field(default_factory=list)
+
+    def to_dict(self, per_episode: bool = True) -> dict[str, Any]:
+        data = asdict(self)
+        if not per_episode:
+            for key in ("outcomes", "returns", "lengths"):
+                data.pop(key)
+        return data
+
+    @classmethod
+    def from_episodes(
+        cls,
+        outcomes: list[int],
+        returns: list[float],
+        lengths: list[int],
+        seed: int,
+        scenario: str = "",
+    ) -> EvalResult:
+        n = len(outcomes)
+        if n == 0:
+            raise TrainError("evaluation produced no episodes")
+        o = np.asarray(outcomes)
+        return cls(
+            episodes=n,
+            success_rate=float(np.mean(o == OUTCOME_GOAL)),
+            collision_rate=float(np.mean(o == OUTCOME_COLLISION)),
+            timeout_rate=float(np.mean(o == OUTCOME_TIMEOUT)),
+            mean_steps=float(np.mean(lengths)),
+            mean_return=float(np.mean(returns)),
+            seed=seed,
+            scenario=scenario,
+            outcomes=[int(x) for x in outcomes],
+            returns=[float(x) for x in returns],
+            lengths=[int(x) for x in lengths],
+        )
+
+
+def torch_policy(model: ActorCritic) -> Policy:
+    """The deterministic policy of a model (its :meth:`policy_module`) as a numpy callable."""
+    module = model.policy_module()
+
+    def act(obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        with torch.no_grad():
+            out = module(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
+        result: npt.NDArray[np.float32] = out.numpy()
+        return result
+
+    return act
+
+
+def run_episodes(
+    env: Any, policy: Policy, episodes: int, seed: int
+) -> tuple[list[int], list[float], list[int]]:
+    """Run the first episode of each env, in batches of ``env.num_envs``, with seeds
+    ``seed + i``; returns per-episode (outcomes, returns, lengths)."""
+    n = int(env.num_envs)
+    mode = autoreset_mode(env)
+    outcomes: list[int] = []
+    returns: list[float] = []
+    lengths: list[int] = []
+    start = 0
+    while start < episodes:
+        count = min(n, episodes - start)
+        obs, _ = env.reset(seed=seed + start)
+        active = np.zeros(n, bool)
+        active[:count] = True
+        ep_return = np.zeros(n)
+        ep_length = np.zeros(n, np.int64)
+        outcome = np.zeros(n, np.int64)
+        for _ in range(MAX_EVAL_STEPS):
+            if not active.any():
+                break
+            actions = np.clip(np.asarray(policy(np.asarray(obs, np.float32))), -1.0, 1.0)
+            obs, reward, terminated, truncated, infos = env.step(actions.astype(np.float32))
+            ep_return += np.where(active, np.asarray(reward, np.float64), 0.0)
+            ep_length += active
+            done = active & (np.asarray(terminated) | np.asarray(truncated))
+            for i in np.flatnonzero(done):
+                outcome[i] = episode_outcome(infos, int(i), mode, bool(np.asarray(terminated)[i]))
+            active &= ~done
+        else:
+            raise TrainError(f"evaluation episodes did not finish within {MAX_EVAL_STEPS} steps")
+        outcomes += outcome[:count].tolist()
+        returns += ep_return[:count].tolist()
+        lengths += ep_length[:count].tolist()
+        start += count
+    return outcomes, returns, lengths
+
+
+def evaluate(env: Any, policy: Policy, episodes: int, seed: int, scenario: str = "") -> EvalResult:
+    """Evaluate ``policy`` deterministically on ``episodes`` fixed-seed episodes of ``env``."""
+    outcomes, returns, lengths = run_episodes(env, policy, episodes, seed)
+    return EvalResult.from_episodes(outcomes, returns, lengths, seed, scenario)
+
+
+def load_policy(path: str | Path) -> tuple[Policy, dict[str, Any]]:
+    """Open a checkpoint (``.pt``) or ONNX file (``.onnx``) as a policy; also returns metadata.
+
+    Both refuse an artifact made under another contract than the default ``Contract()``.
+    """
+    p = Path(path)
+    if p.suffix == ".onnx":
+        try:
+            from mapless.runtime.onnx_policy import OnnxPolicy
+        except ImportError as exc:
+            raise TrainError(
+                f"cannot evaluate {p}: mapless.runtime.onnx_policy unavailable: {exc}"
+            ) from exc
+        onnx_policy = OnnxPolicy(p)
+
+        def act(obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+            result: npt.NDArray[np.float32] = np.asarray(
+                onnx_policy.act(np.asarray(obs, np.float32)), np.float32
+            )
+            return result
+
+        return act, {"kind": "onnx", "path": str(p)}
+    from mapless.train.checkpoint import load_checkpoint
+
+    model, checkpoint = load_checkpoint(p)
+    meta = {
+        "kind": "checkpoint",
+        "path": str(p),
+        "arch": model.arch,
+        "global_step": checkpoint.get("global_step"),
+        "git_commit": checkpoint.get("git_commit"),
+        "contract_fingerprint": checkpoint.get("contract_fingerprint"),
+    }
+    return torch_policy(model), meta
+
+
+def shared_maps() -> dict[str, Path]:
+    """The real map_server maps in ``../shared/data/maps`` (or ``$MAPLESS_SHARED_DATA``) that
+    exist on this machine, by name."""
+    import os
+
+    from mapless.runtime.version import REPO_ROOT
+
+    root = Path(os.environ.get("MAPLESS_SHARED_DATA", REPO_ROOT.parent / "shared" / "data"))
+    candidates = {
+        "turtlebot3_world": root / "maps" / "turtlebot3_world" / "map.yaml",
+        "depot": root / "maps" / "nav2" / "depot.yaml",
+        "warehouse": root / "maps" / "nav2" / "warehouse.yaml",
+        "willow_garage": root / "maps" / "willow_garage" / "willow-2010-02-18-0.10.yaml",
+    }
+    return {name: path for name, path in candidates.items() if path.is_file()}
+
+
+def heldout_evaluation(
+    policy: Policy,
+    scenario: str,
+    episodes: int = 200,
+    maps: bool = True,
+    map_episodes: int = 20,
+    seed: int | None = None,
+    batch: int = 50,
+) -> dict[str, Any]:
+    """The final evaluation: ``episodes`` held-out procedural episodes (and the training
+    scenario's, when it is not procedural), plus ``map_episodes`` in each shared map."""
+    from mapless.train.envs import TOY, heldout_env_kwargs, make_vec_env
+
+    if seed is None:
+        seed = heldout_seed()
+    names = [TOY] if scenario == TOY else ["procedural"]
+    if scenario not in names:
+        names.append(scenario)
+    results: dict[str, Any] = {}
+    for name in names:
+        env = make_vec_env(name, min(batch, episodes), seed, **heldout_env_kwargs(name))
+        results[name] = evaluate(env, policy, episodes, seed, name).to_dict(per_episode=False)
+        env.close()
+        log.info("held-out %s: %s", name, results[name])
+    if maps and scenario != TOY:
+        for name, path in shared_maps().items():
+            env = make_vec_env("map", min(batch, map_episodes), seed, map_yaml=path)
+            results[f"map:{name}"] = evaluate(env, policy, map_episodes, seed, name).to_dict(
+                per_episode=False
+            )
+            env.close()
+            log.info("held-out map %s: %s", name, results[f"map:{name}"])
+    return {"seed": seed, "episodes": episodes, "map_episodes": map_episodes, "results": results}
+
+
+def heldout_seed() -> int:
+    """First seed of the held-out test range (the simulator's TEST_SEEDS when available)."""
+    try:
+        from mapless.sim.scenarios import TEST_SEEDS
+    except ImportError:
+        return 2_000_000
+    return int(TEST_SEEDS.start)
+
+
+def write_json(data: dict[str, Any], path: str | Path) -> Path:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    return p
+
+
+__all__ = [
+    "EvalResult",
+    "Policy",
+    "evaluate",
+    "heldout_evaluation",
+    "heldout_seed",
+    "load_policy",
+    "run_episodes",
+    "torch_policy",
+    "write_json",
+]

@@ -1,0 +1,453 @@
+"""The training loop: PPO iterations, the paper's test protocol, stopping, checkpoints, resume.
+
+The run is a sequence of *segments* of ``eval_every`` PPO updates. Each segment starts by
+resetting the training envs with a seed derived from (seed, segment) and ends with the test
+evaluation (``eval_episodes`` deterministic episodes on seeds ``eval_seed + i``) and a
+checkpoint (``last.pt``; ``best.pt`` holds the best test accuracy so far). Because a segment
+depends only on the checkpoint it starts from, ``--resume`` after a kill reproduces the
+uninterrupted run exactly (tested). Training stops when test accuracy reaches
+``target_success``, or at the step or time budget. At the end, the best policy gets the
+held-out evaluation (``final_eval.json``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mapless.train.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+from mapless.train.config import TrainConfig
+from mapless.train.envs import make_vec_env
+from mapless.train.errors import TrainError
+from mapless.train.evaluate import EvalResult, evaluate, torch_policy, write_json
+from mapless.train.logger import TrainLogger
+from mapless.train.models import ActorCritic
+from mapless.train.ppo import (
+    OUTCOME_GOAL,
+    RolloutBuffer,
+    RolloutState,
+    annealed_learning_rate,
+    collect_rollout,
+    compute_gae,
+    ppo_update,
+)
+
+log = logging.getLogger(__name__)
+
+LAST = "last.pt"
+BEST = "best.pt"
+
+
+@dataclass
+class Progress:
+    """Counters carried in checkpoints (everything needed to resume)."""
+
+    update: int = 0
+    global_step: int = 0
+    episodes: int = 0
+    successes: int = 0
+    train_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    best_success: float = -1.0
+    evals: list[dict[str, Any]] = field(default_factory=list)
+    target_step: int = -1
+    target_episodes: int = -1
+    target_time_s: float = -1.0
+    target_update: int = -1
+    stopped: str = ""
+    log_rows: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def reached_target(self) -> bool:
+        return self.target_step >= 0
+
+
+@dataclass
+class TrainResult:
+    """Summary of a finished run (also written to ``summary.json``)."""
+
+    run_dir: str
+    stopped: str
+    reached_target: bool
+    global_step: int
+    updates: int
+    episodes: int
+    wall_time_s: float
+    train_time_s: float
+    sps: float
+    steps_to_target: int
+    episodes_to_target: int
+    time_to_target_s: float
+    best_success: float
+    mean_episode_return: float
+    mean_episode_length: float
+    mean_test_accuracy: float
+    final_eval: dict[str, Any] | None
+    evals: list[dict[str, Any]]
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def segment_seed(seed: int, segment: int) -> int:
+    """Training-env reset seed of a segment: distinct per (seed, segment), below the test ranges."""
+    return int(np.random.SeedSequence([seed, segment]).generate_state(1)[0] % 900_000)
+
+
+def _env_kwargs(config: TrainConfig) -> dict[str, Any]:
+    return {"domain_randomization": True} if config.domain_randomization else {}
+
+
+class Trainer:
+    """One training run (see the module docstring). ``run()`` returns a :class:`TrainResult`."""
+
+    def __init__(self, config: TrainConfig, resume: bool = False) -> None:
+        self.config = config
+        self.run_dir = Path(config.run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        torch.set_num_threads(max(1, config.torch_threads))
+        torch.manual_seed(config.seed)
+        ppo = config.ppo
+        self.env = make_vec_env(config.scenario, ppo.num_envs, config.seed, **_env_kwargs(config))
+        if int(self.env.num_envs) != ppo.num_envs:
+            raise TrainError(
+                f"env has {self.env.num_envs} sub-envs, config.ppo.num_envs is {ppo.num_envs}"
+            )
+        obs_shape = self.env.single_observation_space.shape
+        act_shape = self.env.single_action_space.shape
+        if obs_shape is None or act_shape is None or len(obs_shape) != 1 or len(act_shape) != 1:
+            raise TrainError(
+                f"PPO needs flat Box observations and actions, got {obs_shape} and {act_shape}"
+            )
+        model_config = dataclasses.replace(
+            config.model, obs_dim=int(obs_shape[0]), action_dim=int(act_shape[0])
+        )
+        self.config = dataclasses.replace(config, model=model_config)
+        self.model = ActorCritic(model_config)
+        self.model.train()
+        self.optimizer = torch.optim.Adam(
+            self.model.parameters(), lr=ppo.learning_rate, eps=ppo.adam_eps
+        )
+        self.eval_env = make_vec_env(
+            config.scenario, min(config.eval_episodes, 64), config.eval_seed
+        )
+        self.buffer = RolloutBuffer.empty(
+            ppo.num_steps, ppo.num_envs, model_config.obs_dim, model_config.action_dim
+        )
+        self.progress = Progress()
+        self.logger = TrainLogger(self.run_dir, tensorboard=config.tensorboard)
+        self.recent_returns: deque[float] = deque(maxlen=50)
+        self.recent_success: deque[float] = deque(maxlen=100)
+        if resume:
+            self._resume()
+        self.config.save(self.run_dir / "config.json")
+
+    # -- checkpoints
+
+    def _extra(self) -> dict[str, Any]:
+        self.progress.log_rows = self.logger.row_counts()
+        return {
+            "progress": dataclasses.asdict(self.progress),
+            "torch_rng": torch.get_rng_state(),
+            "recent_returns": list(self.recent_returns),
+            "recent_success": list(self.recent_success),
+        }
+
+    def save(self, name: str) -> Path:
+        return save_checkpoint(
+            self.run_dir / name,
+            self.model,
+            self.optimizer,
+            config=self.config.to_dict(),
+            global_step=self.progress.global_step,
+            extra=self._extra(),
+        )
+
+    def _resume(self) -> None:
+        path = self.run_dir / LAST
+        if not path.exists():
+            log.info("no %s to resume from; starting a new run", path)
+            return
+        model, checkpoint = load_checkpoint(path)
+        saved = TrainConfig.from_dict(checkpoint["config"])
+        if saved.model != self.config.model or saved.ppo.num_envs != self.config.ppo.num_envs:
+            raise TrainError(
+                f"cannot resume {path}: its model/env config differs from this run's "
+                f"(saved model {saved.model}, now {self.config.model})"
+            )
+        self.model.load_state_dict(model.state_dict())
+        self.model.train()
+        if checkpoint.get("optimizer_state") is not None:
+            self.optimizer.load_state_dict(checkpoint["optimizer_state"])
+        extra = checkpoint.get("extra", {})
+        self.progress = Progress(**extra["progress"])
+        torch.set_rng_state(extra["torch_rng"])
+        self.recent_returns.extend(extra.get("recent_returns", []))
+        self.recent_success.extend(extra.get("recent_success", []))
+        self.logger.truncate(self.progress.log_rows)
+        self.progress.stopped = ""
+        log.info(
+            "resumed %s at update %d, step %d",
+            path,
+            self.progress.update,
+            self.progress.global_step,
+        )
+
+    # -- evaluation
+
+    def test(self) -> EvalResult:
+        """The paper's test trial: deterministic policy on the fixed test episodes."""
+        self.model.eval()
+        try:
+            return evaluate(
+                self.eval_env,
+                torch_policy(self.model),
+                self.config.eval_episodes,
+                self.config.eval_seed,
+                self.config.scenario,
+            )
+        finally:
+            self.model.train()
+
+    # -- the loop
+
+    @property
+    def num_updates(self) -> int:
+        """Updates in the step budget: ceil(total_steps / batch_size)."""
+        return max(1, math.ceil(self.config.total_steps / self.config.ppo.batch_size))
+
+    def budget_spent(self) -> bool:
+        p = self.progress
+        return p.update >= self.num_updates or p.global_step >= self.config.total_steps
+
+    def _iteration(self) -> dict[str, Any]:
+        config, ppo, p = self.config, self.config.ppo, self.progress
+        num_updates = self.num_updates
+        if ppo.anneal_lr:
+            lr = annealed_learning_rate(ppo.learning_rate, p.update / num_updates)
+            for group in self.optimizer.param_groups:
+                group["lr"] = lr
+        t0 = time.perf_counter()
+        self.rollout.episodes.clear()
+        steps = collect_rollout(self.env, self.model, self.rollout, self.buffer)
+        t1 = time.perf_counter()
+        advantages, returns = compute_gae(
+            self.buffer.rewards,
+            self.buffer.values,
+            self.buffer.next_values,
+            self.buffer.terminations,
+            self.buffer.episode_ends,
+            ppo.gamma,
+            ppo.gae_lambda,
+        )
+        rng = np.random.default_rng([config.seed, p.update])
+        stats = ppo_update(self.model, self.optimizer, self.buffer, advantages, returns, ppo, rng)
+        t2 = time.perf_counter()
+        p.update += 1
+        p.global_step += steps
+        p.train_time_s += t2 - t0
+        for ep in self.rollout.episodes:
+            p.episodes += 1
+            success = ep.outcome == OUTCOME_GOAL
+            p.successes += int(success)
+            self.recent_returns.append(ep.episode_return)
+            self.recent_success.append(float(success))
+            self.logger.episode(
+                {
+                    "episode": p.episodes,
+                    "global_step": p.global_step,
+                    "update": p.update,
+                    "return": round(ep.episode_return, 5),
+                    "length": ep.length,
+                    "outcome": ep.outcome,
+                }
+            )
+        row = {
+            "update": p.update,
+            "global_step": p.global_step,
+            "episodes": p.episodes,
+            **{k: round(v, 6) for k, v in stats.items()},
+            "sps": round(steps / max(t2 - t0, 1e-9), 1),
+            "rollout_s": round(t1 - t0, 4),
+            "update_s": round(t2 - t1, 4),
+            "train_success_100": round(float(np.mean(self.recent_success)), 4)
+            if self.recent_success
+            else "",
+            "return_50": round(float(np.mean(self.recent_returns)), 4)
+            if self.recent_returns
+            else "",
+        }
+        self.logger.metrics(row)
+        return row
+
+    def run(self) -> TrainResult:
+        config, p = self.config, self.progress
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=config.total_steps,
+            initial=min(p.global_step, config.total_steps),
+            unit="step",
+            unit_scale=True,
+            disable=not config.progress,
+            dynamic_ncols=True,
+        )
+        start_wall = time.perf_counter() - p.wall_time_s
+        try:
+            while not p.stopped:
+                segment = p.update // config.eval_every
+                self.rollout = RolloutState.start(self.env, seed=segment_seed(config.seed, segment))
+                for _ in range(config.eval_every):
+                    before = p.global_step
+                    row = self._iteration()
+                    bar.update(
+                        min(p.global_step, config.total_steps) - min(before, config.total_steps)
+                    )
+                    bar.set_postfix(
+                        sps=row["sps"],
+                        test=f"{p.evals[-1]['success_rate']:.2f}" if p.evals else "-",
+                        success=row["train_success_100"],
+                        ret=row["return_50"],
+                        refresh=False,
+                    )
+                    if self.budget_spent():
+                        break
+                result = self.test()
+                p.wall_time_s = time.perf_counter() - start_wall
+                eval_row = {
+                    "trial": len(p.evals) + 1,
+                    "update": p.update,
+                    "global_step": p.global_step,
+                    "episodes": p.episodes,
+                    "wall_time_s": round(p.wall_time_s, 3),
+                    **{
+                        k: round(v, 6) if isinstance(v, float) else v
+                        for k, v in result.to_dict(per_episode=False).items()
+                        if k not in ("scenario",)
+                    },
+                }
+                p.evals.append(eval_row)
+                self.logger.evaluation(eval_row)
+                log.debug("test trial %d: %s", eval_row["trial"], eval_row)
+                if result.success_rate >= p.best_success:
+                    p.best_success = result.success_rate
+                    self.save(BEST)
+                if result.success_rate >= config.target_success and not p.reached_target:
+                    p.target_step, p.target_episodes = p.global_step, p.episodes
+                    p.target_time_s, p.target_update = p.wall_time_s, p.update
+                    log.info(
+                        "test accuracy %.2f >= %.2f after %d steps, %d episodes, %.1f s",
+                        result.success_rate,
+                        config.target_success,
+                        p.global_step,
+                        p.episodes,
+                        p.wall_time_s,
+                    )
+                    if config.stop_at_target:
+                        p.stopped = "target"
+                if not p.stopped and self.budget_spent():
+                    p.stopped = "steps"
+                if (
+                    not p.stopped
+                    and config.time_budget_s > 0
+                    and p.wall_time_s >= config.time_budget_s
+                ):
+                    p.stopped = "time"
+                self.save(LAST)
+        finally:
+            bar.close()
+        final = self.final_evaluation() if config.final_eval_episodes > 0 else None
+        result = self.result(final)
+        write_json(result.to_dict(), self.run_dir / "summary.json")
+        self.logger.close()
+        return result
+
+    def final_evaluation(self) -> dict[str, Any]:
+        """Held-out evaluation of the best policy; written to ``final_eval.json``."""
+        from mapless.train.evaluate import heldout_evaluation
+
+        model, _ = load_checkpoint(self.run_dir / BEST)
+        report = heldout_evaluation(
+            torch_policy(model),
+            self.config.scenario,
+            episodes=self.config.final_eval_episodes,
+            maps=self.config.final_eval_maps,
+            map_episodes=self.config.final_eval_map_episodes,
+        )
+        write_json(report, self.run_dir / "final_eval.json")
+        return report
+
+    def result(self, final: dict[str, Any] | None) -> TrainResult:
+        p = self.progress
+        episodes = read_csv_column(self.run_dir / "episodes.csv", ("return", "length"))
+        accuracies = [e["success_rate"] for e in p.evals]
+        return TrainResult(
+            run_dir=str(self.run_dir),
+            stopped=p.stopped,
+            reached_target=p.reached_target,
+            global_step=p.global_step,
+            updates=p.update,
+            episodes=p.episodes,
+            wall_time_s=p.wall_time_s,
+            train_time_s=p.train_time_s,
+            sps=p.global_step / max(p.train_time_s, 1e-9),
+            steps_to_target=p.target_step,
+            episodes_to_target=p.target_episodes,
+            time_to_target_s=p.target_time_s,
+            best_success=p.best_success,
+            mean_episode_return=float(np.mean(episodes["return"]))
+            if episodes["return"]
+            else math.nan,
+            mean_episode_length=float(np.mean(episodes["length"]))
+            if episodes["length"]
+            else math.nan,
+            mean_test_accuracy=float(np.mean(accuracies)) if accuracies else math.nan,
+            final_eval=final,
+            evals=p.evals,
+        )
+
+
+def read_csv_column(path: Path, columns: tuple[str, ...]) -> dict[str, list[float]]:
+    """Numeric columns of a CSV log (empty lists when the file is missing)."""
+    import csv
+
+    out: dict[str, list[float]] = {c: [] for c in columns}
+    if not path.exists():
+        return out
+    with path.open(newline="") as fh:
+        for row in csv.DictReader(fh):
+            for c in columns:
+                if row.get(c, "") != "":
+                    out[c].append(float(row[c]))
+    return out
+
+
+def train(config: TrainConfig, resume: bool = False) -> TrainResult:
+    """Train to the stopping criterion (see :class:`Trainer`)."""
+    return Trainer(config, resume=resume).run()
+
+
+def checkpoint_progress(path: str | Path) -> dict[str, Any]:
+    """The progress counters stored in a training checkpoint."""
+    return dict(read_checkpoint(path).get("extra", {}).get("progress", {}))
+
+
+__all__ = [
+    "BEST",
+    "LAST",
+    "Progress",
+    "TrainResult",
+    "Trainer",
+    "checkpoint_progress",
+    "segment_seed",
+    "train",
+]
