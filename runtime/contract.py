@@ -15,7 +15,7 @@ import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -277,7 +277,7 @@ def sectors_from_ranges(
     """
     r = _to_float32(ranges)
     single = r.ndim == 1
-    r2 = np.atleast_2d(r)
+    r2 = r.reshape(1, -1) if single else np.atleast_2d(r)
     if r2.shape[1] != layout.n_beams:
         raise MaplessRuntimeError(
             f"ranges have {r2.shape[1]} beams but the scan geometry has {layout.n_beams}"
@@ -286,6 +286,8 @@ def sectors_from_ranges(
     # Distances are never negative, whatever range_min a driver reports.
     lo = np.float32(max(range_min, 0.0)) if math.isfinite(range_min) else np.float32(0.0)
     hi = np.float32(range_max) if not math.isnan(range_max) else np.float32(np.inf)
+    if single and layout.order.size:
+        return _sectors_one(r, layout, lo, hi, max_r)
     with np.errstate(invalid="ignore"):
         finite_valid = (r2 >= lo) & (r2 <= hi) & np.isfinite(r2)
         dist = np.where(finite_valid, np.minimum(r2, max_r), np.float32(np.inf))
@@ -301,6 +303,51 @@ def sectors_from_ranges(
     fault: npt.NDArray[np.bool_] = np.asarray(blind.all(axis=1), dtype=np.bool_)
     if single:
         return Sectors(out[0], blind[0], bool(fault[0]))
+    return Sectors(out, blind, fault)
+
+
+_INF32 = np.float32(np.inf)
+
+
+def _sectors_one(
+    r: npt.NDArray[np.float32],
+    layout: SectorLayout,
+    lo: np.float32,
+    hi: np.float32,
+    max_r: np.float32,
+) -> Sectors:
+    """The one-scan case of :func:`sectors_from_ranges`: the same result in fewer numpy passes.
+
+    This is the robot's per-scan hot path (see docs/benchmarks.md, "Latency"). It reduces only
+    the in-field beams and takes a shortcut when every one of them is a valid reading.
+    ``tests/test_latency_guard.py`` checks it against the batched path.
+    """
+    g = r[layout.order]
+    valid = (g >= lo) & (g <= hi)  # NaN and -inf are never valid; +inf only when hi is +inf
+    if np.count_nonzero(valid) == g.size:
+        # min over min(x, max_r) == min(min over x, max_r); no covered sector can be blind.
+        covered = np.minimum(np.minimum.reduceat(g, layout.starts), max_r)
+        covered_blind: npt.NDArray[np.bool_] | None = None
+    else:
+        d = np.minimum(g, max_r)
+        d[~valid] = _INF32  # the "no reading" marker, before the reduction
+        infinite = np.isinf(g)
+        if np.count_nonzero(infinite):
+            d[infinite & (g > 0)] = max_r  # "no return": nothing within range
+            d[infinite & (g < 0)] = min(lo, max_r)  # "too close to measure"
+        covered = np.minimum.reduceat(d, layout.starts)
+        covered_blind = covered == _INF32
+        covered[covered_blind] = max_r
+    if layout.starts.size == N_SECTORS:
+        out = covered
+        blind = covered_blind if covered_blind is not None else np.zeros(N_SECTORS, np.bool_)
+    else:
+        out = np.full(N_SECTORS, max_r, dtype=np.float32)
+        out[layout.covered] = covered
+        blind = ~layout.covered
+        if covered_blind is not None:
+            blind[layout.covered] = covered_blind
+    fault = bool(np.count_nonzero(blind) == N_SECTORS)
     return Sectors(out, blind, fault)
 
 
@@ -568,16 +615,34 @@ def build_state(
     prev_action: Sequence[float] | npt.ArrayLike,
     contract: Contract,
 ) -> FloatArray:
-    """The policy input for one step: (14,) float32. See :func:`build_states`."""
-    states = build_states(
-        np.asarray(sectors, dtype=np.float64).reshape(1, -1),
-        np.asarray(pose, dtype=np.float64).reshape(1, 3),
-        np.asarray(goal, dtype=np.float64).reshape(1, 2),
-        np.asarray(prev_action, dtype=np.float64).reshape(1, ACTION_DIM),
-        contract,
-    )
-    state: FloatArray = states[0]
-    return state
+    """The policy input for one step: (14,) float32. See :func:`build_states`.
+
+    The same arithmetic as :func:`build_states` (the same numpy functions for hypot, arctan2,
+    sin and cos; IEEE float64 for the rest), written for one state because it runs every scan.
+    """
+    s = np.asarray(sectors, dtype=np.float64).reshape(1, -1)
+    x, y, yaw = np.asarray(pose, dtype=np.float64).reshape(1, 3)[0].tolist()
+    gx, gy = np.asarray(goal, dtype=np.float64).reshape(1, 2)[0].tolist()
+    prev = np.asarray(prev_action, dtype=np.float64).reshape(1, ACTION_DIM)[0].tolist()
+    if s.shape[1] != N_SECTORS:
+        raise MaplessRuntimeError(f"sectors must be (N, {N_SECTORS}), got shape {s.shape}")
+    dx = gx - x
+    dy = gy - y
+    distance = float(np.hypot(dx, dy))
+    # wrap_angle(arctan2 − yaw): Python's float % has numpy's mod semantics (sign of divisor).
+    bearing = (float(np.arctan2(dy, dx)) - yaw + math.pi) % (2.0 * math.pi) - math.pi
+    max_range = contract.max_range_m
+    values = [min(max(v / max_range, 0.0), 1.0) for v in s[0].tolist()]
+    values.append(min(max(distance / contract.goal_distance_scale_m, 0.0), 1.0))
+    values.append(float(np.sin(bearing)))
+    values.append(float(np.cos(bearing)))
+    values.extend(0.0 if v != v else min(max(v, -1.0), 1.0) for v in prev)  # NaN -> 0, clip
+    # Every entry is NaN or within [-1, 1], so the sum is finite exactly when all entries are.
+    if not math.isfinite(math.fsum(values)):
+        raise MaplessRuntimeError(
+            "state is not finite: check the pose and goal (NaN or inf in odometry or goal)"
+        )
+    return np.array(values, dtype=np.float32)
 
 
 # --------------------------------------------------------------------------- action → command
@@ -604,6 +669,11 @@ class WheelCommands:
 
 def sanitize_actions(actions: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """NaN becomes 0 (stop), ±inf and everything else is clipped to [−1, 1]."""
+    a = _actions_array(actions)
+    return np.clip(np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
+
+
+def _actions_array(actions: npt.ArrayLike) -> npt.NDArray[np.float64]:
     try:
         a = np.asarray(actions, dtype=np.float64)
     except (TypeError, ValueError):
@@ -615,7 +685,39 @@ def sanitize_actions(actions: npt.ArrayLike) -> npt.NDArray[np.float64]:
         raise MaplessRuntimeError(
             f"actions must have last dimension {ACTION_DIM} (left, right), got shape {a.shape}"
         )
-    return np.clip(np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
+    return a
+
+
+def _sanitize_one(value: float) -> float:
+    """:func:`sanitize_actions` for one Python float (NaN -> 0, clip to [−1, 1])."""
+    return 0.0 if value != value else min(max(value, -1.0), 1.0)
+
+
+def _command_one(left: float, right: float, robot: RobotProfile) -> WheelCommands:
+    """:func:`actions_to_commands` for one sanitized action, in Python floats.
+
+    The same IEEE float64 operations in the same order as the array code, so the result is
+    bit-identical; it exists because it runs every scan (see docs/benchmarks.md, "Latency").
+    """
+    max_wheel = robot.max_wheel_speed_mps
+    separation = robot.wheel_separation_m
+    wheel_left = left * max_wheel
+    wheel_right = right * max_wheel
+    v = 0.5 * (wheel_left + wheel_right)
+    w = (wheel_right - wheel_left) / separation
+    v = min(max(v, -robot.max_linear_mps), robot.max_linear_mps)
+    w = min(max(w, -robot.max_angular_radps), robot.max_angular_radps)
+    half = 0.5 * w * separation
+    wl = min(max(v - half, -max_wheel), max_wheel)
+    wr = min(max(v + half, -max_wheel), max_wheel)
+    return WheelCommands(
+        action=np.array([wl / max_wheel, wr / max_wheel]),
+        wheel_mps=np.array([wl, wr]),
+        wheel_radps=np.array([wl / robot.wheel_radius_m, wr / robot.wheel_radius_m]),
+        # numpy scalars, exactly what the array code gives for one action
+        linear_x=cast(npt.NDArray[np.float64], np.float64(0.5 * (wl + wr))),
+        angular_z=cast(npt.NDArray[np.float64], np.float64((wr - wl) / separation)),
+    )
 
 
 def actions_to_commands(actions: npt.ArrayLike, robot: RobotProfile) -> WheelCommands:
@@ -626,7 +728,11 @@ def actions_to_commands(actions: npt.ArrayLike, robot: RobotProfile) -> WheelCom
     common and differential parts separately) and the wheels recomputed from it, so wheels and
     twist always describe the same motion.
     """
-    a = sanitize_actions(actions)
+    raw = _actions_array(actions)
+    if raw.shape == (ACTION_DIM,):
+        left, right = raw.tolist()
+        return _command_one(_sanitize_one(left), _sanitize_one(right), robot)
+    a = np.clip(np.nan_to_num(raw, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
     wheels = a * robot.max_wheel_speed_mps
     v = 0.5 * (wheels[..., 0] + wheels[..., 1])
     w = (wheels[..., 1] - wheels[..., 0]) / robot.wheel_separation_m

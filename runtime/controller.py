@@ -31,7 +31,6 @@ from mapless.runtime.contract import (
     build_state,
     check_scan_geometry,
     compute_sectors,
-    goal_in_robot_frame,
     zero_command,
 )
 from mapless.runtime.errors import MaplessRuntimeError
@@ -144,6 +143,14 @@ def _scan_frame(scan: Any) -> str | None:
     return str(frame) if frame is not None else None
 
 
+def _n_beams(ranges: Any) -> int:
+    """Number of beams of a scan's ranges (already validated as 1-D by compute_sectors)."""
+    try:
+        return len(ranges)
+    except TypeError:
+        return int(np.size(ranges))
+
+
 class Controller:
     """Event-driven controller: one policy step per scan, using the latest odometry."""
 
@@ -222,6 +229,8 @@ class Controller:
         return self._geometry_error
 
     def _track_rate(self, stamp_s: float) -> None:
+        if len(self._periods) >= 20:
+            return  # the rate was judged on the first 20 periods; don't grow the list forever
         if self.last_scan_s is not None and stamp_s > self.last_scan_s:
             self._periods.append(stamp_s - self.last_scan_s)
         if len(self._periods) == 20 and self.rate_warning is None:
@@ -252,7 +261,7 @@ class Controller:
                 )
         try:
             sectors = compute_sectors(scan, self.spec)
-            geometry_error = self._check_geometry(scan, int(np.size(scan.ranges)))
+            geometry_error = self._check_geometry(scan, _n_beams(scan.ranges))
         except MaplessRuntimeError as exc:
             return self._stop(Fault.SCAN_INVALID, str(exc), stamp_s)
         if geometry_error is not None:
@@ -275,8 +284,8 @@ class Controller:
                 stamp_s,
                 sectors=sectors,
             )
-        distance, _ = goal_in_robot_frame(self.pose, self.goal)
-        goal_distance = float(distance)
+        # The distance of goal_in_robot_frame (same np.hypot), without its array overhead.
+        goal_distance = float(np.hypot(self.goal[0] - self.pose[0], self.goal[1] - self.pose[1]))
         if goal_distance <= self.config.goal_tolerance_m:
             return self._result(
                 ControllerState.GOAL_REACHED,
@@ -300,7 +309,7 @@ class Controller:
                 goal_distance_m=goal_distance,
             )
         inference_s = time.perf_counter() - t0
-        if raw.shape != (2,) or not np.isfinite(raw).all():
+        if raw.shape != (2,) or not (math.isfinite(raw[0]) and math.isfinite(raw[1])):
             return self._stop(
                 Fault.POLICY_ERROR,
                 f"policy returned {raw!r}; expected 2 finite numbers",
