@@ -1,0 +1,138 @@
+"""``mapless replay BAG... --model policy.onnx --out DIR``: a policy on recorded bags, offline.
+
+Reads ROS 1 ``.bag`` files and ROS 2 bags (sqlite3 or MCAP) without a ROS install, runs the
+same controller as the ROS 2 node scan by scan, and writes steps.csv, summary.json, PNG plots
+and an MCAP bag with the policy's commands into DIR (see ``docs/replay.md``). With several
+bags each gets its own folder DIR/NAME plus DIR/index.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+from mapless.runtime.contract import Contract
+from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.profiles import DEFAULT_PROFILE
+from mapless.runtime.replay import FIXED_GOAL_NO_ODOM, ReplayOptions, replay_bags
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Add the subcommand's options."""
+    parser.add_argument(
+        "bags",
+        nargs="+",
+        type=Path,
+        metavar="BAG",
+        help="ROS 1 .bag file or ROS 2 bag folder (sqlite3 or MCAP)",
+    )
+    parser.add_argument(
+        "--model", required=True, type=Path, help="ONNX policy written by `mapless export`"
+    )
+    parser.add_argument("--out", required=True, type=Path, help="output folder")
+    parser.add_argument("--scan-topic", help="LaserScan topic (default: found automatically)")
+    parser.add_argument("--odom-topic", help="nav_msgs/Odometry topic (default: found)")
+    parser.add_argument(
+        "--cmd-topic", help="recorded Twist/TwistStamped commands (default: found, e.g. /cmd_vel)"
+    )
+    goal = parser.add_mutually_exclusive_group()
+    goal.add_argument(
+        "--goal", nargs=2, type=float, metavar=("X", "Y"), help="goal in the odometry frame (m)"
+    )
+    goal.add_argument(
+        "--goal-from-end",
+        action="store_true",
+        help="goal = the last odometry pose (default when the bag has odometry)",
+    )
+    parser.add_argument(
+        "--profile",
+        default=DEFAULT_PROFILE,
+        help="robot profile name or .toml (must match the policy's contract)",
+    )
+    parser.add_argument(
+        "--mount-yaw",
+        type=float,
+        default=0.0,
+        help="LiDAR yaw in the base frame, degrees (counter-clockwise)",
+    )
+    parser.add_argument("--goal-tolerance", type=float, default=0.2, help="metres")
+    parser.add_argument(
+        "--odom-timeout",
+        type=float,
+        default=0.5,
+        help="odometry older than this (s, recording time) stops the policy",
+    )
+    parser.add_argument(
+        "--accel-limit", action="store_true", help="limit wheel acceleration as the node can"
+    )
+    parser.add_argument("--no-bag", action="store_true", help="do not write the MCAP output bag")
+    parser.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    parser.add_argument("--force", action="store_true", help="replace an existing --out folder")
+    parser.epilog = (
+        f"Without odometry the robot is taken to stand still at the origin and the goal is "
+        f"{FIXED_GOAL_NO_ODOM} m (or --goal)."
+    )
+
+
+def _fmt(value: Any, spec: str = ".3f") -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "n/a"
+    return format(value, spec)
+
+
+def report_lines(summary: dict[str, Any]) -> list[str]:
+    """A short human-readable report of one bag's summary."""
+    topics = summary["topics"]
+    lines = [
+        f"{summary['bag']['path']} ({summary['bag']['storage']}): {summary['n_scans']} scans on "
+        f"{topics['scan']}, odometry {topics['odom'] or 'none'}, recorded commands "
+        f"{topics['cmd'] or 'none'}",
+        f"  goal ({summary['goal']['x']:.2f}, {summary['goal']['y']:.2f}) from "
+        f"{summary['goal']['source']}",
+        f"  policy ran on {summary['n_policy_steps']} scans; states "
+        + ", ".join(f"{k} {v}" for k, v in summary["states"].items() if v),
+        f"  faults {summary['n_faults']} {summary['faults'] or ''}; blind-sector rate "
+        f"{_fmt(summary['blind_sector_rate'])}",
+        f"  inference p50 {_fmt(summary['inference_us']['p50'], '.1f')} us, p99 "
+        f"{_fmt(summary['inference_us']['p99'], '.1f')} us",
+    ]
+    agreement = summary.get("agreement")
+    if agreement:
+        lines.append(
+            f"  vs recorded commands ({agreement['n']} steps): angular sign agreement "
+            f"{_fmt(agreement['angular_sign_agreement'], '.2f')}, correlation "
+            f"{_fmt(agreement['angular_correlation'], '.2f')}"
+        )
+    for warning in summary.get("warnings", []):
+        lines.append(f"  warning: {warning}")
+    lines.append(f"  report: {summary['out_dir']}")
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    """Replay the bags and print where the report is."""
+    if not math.isfinite(args.mount_yaw):
+        raise MaplessRuntimeError(f"--mount-yaw must be finite, got {args.mount_yaw}")
+    if args.goal is not None and not all(math.isfinite(v) for v in args.goal):
+        raise MaplessRuntimeError(f"--goal must be two finite numbers, got {args.goal}")
+    options = ReplayOptions(
+        scan_topic=args.scan_topic,
+        odom_topic=args.odom_topic,
+        cmd_topic=args.cmd_topic,
+        goal=tuple(args.goal) if args.goal is not None else None,
+        goal_from_end=args.goal_from_end,
+        mount_yaw_rad=math.radians(args.mount_yaw),
+        goal_tolerance_m=args.goal_tolerance,
+        odom_timeout_s=args.odom_timeout,
+        accel_limit=args.accel_limit,
+        write_bag=not args.no_bag,
+        plots=not args.no_plots,
+        overwrite=args.force,
+    )
+    contract = Contract.for_profile(args.profile)
+    result = replay_bags(args.bags, args.model, args.out, options, contract)
+    for summary in result["bags"]:
+        print("\n".join(report_lines(summary)))
+    return 0
