@@ -39,7 +39,9 @@ class TrainConfig:
         eval_seed: first seed of the fixed test episodes (episode i uses eval_seed + i).
         target_success: stop when test accuracy reaches this fraction (the paper's 0.8).
         stop_at_target: stop at target_success (otherwise run the whole budget).
-        domain_randomization: randomize the simulator's physics and sensor per episode.
+        domain_randomization: train with the simulator's ``training`` randomization preset
+            (sensor noise, dropout, latency, wheel noise, slip, robot scale); tests never are.
+        reward: simulator reward, ``shaped`` or ``paper``.
         final_eval_episodes: held-out episodes evaluated at the end (0: skip).
         final_eval_maps: also evaluate the final policy in the shared maps (if present).
         final_eval_map_episodes: episodes per shared map in the final evaluation.
@@ -59,6 +61,7 @@ class TrainConfig:
     target_success: float = 0.8
     stop_at_target: bool = True
     domain_randomization: bool = False
+    reward: str = "shaped"
     final_eval_episodes: int = 200
     final_eval_maps: bool = False
     final_eval_map_episodes: int = 20

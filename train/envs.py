@@ -50,8 +50,8 @@ def make_vec_env(
 
 
 def heldout_env_kwargs(scenario: str) -> dict[str, Any]:
-    """Extra env arguments selecting the held-out (test) split of a scenario."""
-    return {} if scenario == TOY else {"split": "test"}
+    """Extra env arguments selecting the held-out (test) split of a scenario (procedural)."""
+    return {"split": "test"} if scenario == "procedural" else {}
 
 
 __all__ = ["TOY", "heldout_env_kwargs", "make_vec_env"]

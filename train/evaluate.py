@@ -207,6 +207,7 @@ def heldout_evaluation(
     map_episodes: int = 20,
     seed: int | None = None,
     batch: int = 50,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The final evaluation: ``episodes`` held-out procedural episodes (and the training
     scenario's, when it is not procedural), plus ``map_episodes`` in each shared map."""
@@ -219,13 +220,16 @@ def heldout_evaluation(
         names.append(scenario)
     results: dict[str, Any] = {}
     for name in names:
-        env = make_vec_env(name, min(batch, episodes), seed, **heldout_env_kwargs(name))
+        kwargs = {**(env_kwargs or {}), **heldout_env_kwargs(name)}
+        env = make_vec_env(name, min(batch, episodes), seed, **kwargs)
         results[name] = evaluate(env, policy, episodes, seed, name).to_dict(per_episode=False)
         env.close()
         log.info("held-out %s: %s", name, results[name])
     if maps and scenario != TOY:
         for name, path in shared_maps().items():
-            env = make_vec_env("map", min(batch, map_episodes), seed, map_yaml=path)
+            env = make_vec_env(
+                "map", min(batch, map_episodes), seed, map_yaml=path, **(env_kwargs or {})
+            )
             results[f"map:{name}"] = evaluate(env, policy, map_episodes, seed, name).to_dict(
                 per_episode=False
             )

@@ -103,8 +103,14 @@ def segment_seed(seed: int, segment: int) -> int:
     return int(np.random.SeedSequence([seed, segment]).generate_state(1)[0] % 900_000)
 
 
-def _env_kwargs(config: TrainConfig) -> dict[str, Any]:
-    return {"domain_randomization": True} if config.domain_randomization else {}
+def _env_kwargs(config: TrainConfig, training: bool = True) -> dict[str, Any]:
+    """Simulator options of the training (or test) envs."""
+    if config.scenario == "toy":
+        return {}
+    kwargs: dict[str, Any] = {"reward": config.reward}
+    if training and config.domain_randomization:
+        kwargs["randomization"] = "training"
+    return kwargs
 
 
 class Trainer:
@@ -138,7 +144,10 @@ class Trainer:
             self.model.parameters(), lr=ppo.learning_rate, eps=ppo.adam_eps
         )
         self.eval_env = make_vec_env(
-            config.scenario, min(config.eval_episodes, 64), config.eval_seed
+            config.scenario,
+            min(config.eval_episodes, 64),
+            config.eval_seed,
+            **_env_kwargs(config, training=False),
         )
         self.buffer = RolloutBuffer.empty(
             ppo.num_steps, ppo.num_envs, model_config.obs_dim, model_config.action_dim
@@ -382,6 +391,7 @@ class Trainer:
             episodes=self.config.final_eval_episodes,
             maps=self.config.final_eval_maps,
             map_episodes=self.config.final_eval_map_episodes,
+            env_kwargs=_env_kwargs(self.config, training=False),
         )
         write_json(report, self.run_dir / "final_eval.json")
         return report
