@@ -531,3 +531,40 @@ def test_scaled_profile() -> None:
     assert half.max_linear_mps == pytest.approx(0.11)
     assert half.max_angular_radps == BURGER.max_angular_radps
     assert Contract(robot=half).fingerprint != Contract().fingerprint
+
+
+# ----------------------------------------------------------------------------- one == many
+
+
+@PROPS
+@given(profiles(), st.lists(st.tuples(any_action, any_action), min_size=1, max_size=8))
+def test_one_action_equals_its_batch_row(robot: RobotProfile, actions: list[Any]) -> None:
+    """The per-scan one-action path gives exactly the batched result (the same motion)."""
+    batch = actions_to_commands(np.asarray(actions, dtype=np.float64), robot)
+    for i, action in enumerate(actions):
+        one = actions_to_commands(np.asarray(action, dtype=np.float64), robot)
+        for name in ("action", "wheel_mps", "wheel_radps", "linear_x", "angular_z"):
+            np.testing.assert_array_equal(getattr(one, name), getattr(batch, name)[i], name)
+        assert one.wheel_mps.shape == (2,) and np.shape(one.linear_x) == ()
+
+
+@PROPS
+@given(
+    st.lists(
+        st.lists(st.one_of(st.floats(0.0, 100.0), st.just(math.inf)), min_size=9, max_size=9),
+        min_size=1,
+        max_size=5,
+    ),
+    st.data(),
+)
+def test_one_state_equals_its_batch_row(sectors: list[list[float]], data: st.DataObject) -> None:
+    n = len(sectors)
+    pose = st.tuples(finite, finite, st.floats(-20.0, 20.0))
+    poses = data.draw(st.lists(pose, min_size=n, max_size=n))
+    goals = data.draw(st.lists(st.tuples(finite, finite), min_size=n, max_size=n))
+    prevs = data.draw(st.lists(st.tuples(any_action, any_action), min_size=n, max_size=n))
+    contract = Contract()
+    batch = build_states(sectors, poses, goals, prevs, contract)
+    for i in range(n):
+        one = build_state(np.asarray(sectors[i]), poses[i], goals[i], prevs[i], contract)
+        np.testing.assert_array_equal(one, batch[i])
