@@ -608,6 +608,23 @@ def build_states(
     return np.asarray(state, dtype=np.float32)
 
 
+def _is_float_vector(value: Any, n: int) -> bool:
+    """A float32/float64 numpy vector of shape (n,): its .tolist() is exact in float64."""
+    return type(value) is np.ndarray and value.shape == (n,) and value.dtype.char in "fd"
+
+
+def _float_row(value: Any, n: int) -> list[float]:
+    """``np.asarray(value, float64).reshape(1, n)[0].tolist()``, cheaply for what the controller
+    passes every scan (a tuple of Python floats, a float numpy vector)."""
+    if type(value) is tuple and len(value) == n and all(type(v) is float for v in value):
+        return list(value)
+    if _is_float_vector(value, n):
+        row: list[float] = value.tolist()
+        return row
+    row = np.asarray(value, dtype=np.float64).reshape(1, n)[0].tolist()
+    return row
+
+
 def build_state(
     sectors: npt.ArrayLike,
     pose: Sequence[float] | npt.ArrayLike,
@@ -620,23 +637,32 @@ def build_state(
     The same arithmetic as :func:`build_states` (the same numpy functions for hypot, arctan2,
     sin and cos; IEEE float64 for the rest), written for one state because it runs every scan.
     """
-    s = np.asarray(sectors, dtype=np.float64).reshape(1, -1)
-    x, y, yaw = np.asarray(pose, dtype=np.float64).reshape(1, 3)[0].tolist()
-    gx, gy = np.asarray(goal, dtype=np.float64).reshape(1, 2)[0].tolist()
-    prev = np.asarray(prev_action, dtype=np.float64).reshape(1, ACTION_DIM)[0].tolist()
-    if s.shape[1] != N_SECTORS:
-        raise MaplessRuntimeError(f"sectors must be (N, {N_SECTORS}), got shape {s.shape}")
+    if _is_float_vector(sectors, N_SECTORS):
+        sector_values: list[float] = sectors.tolist()  # type: ignore[union-attr]
+    else:
+        s = np.asarray(sectors, dtype=np.float64).reshape(1, -1)
+        sector_values = s[0].tolist()
+    x, y, yaw = _float_row(pose, 3)
+    gx, gy = _float_row(goal, 2)
+    prev = _float_row(prev_action, ACTION_DIM)
+    if len(sector_values) != N_SECTORS:
+        shape = (1, len(sector_values))  # as build_states sees it
+        raise MaplessRuntimeError(f"sectors must be (N, {N_SECTORS}), got shape {shape}")
     dx = gx - x
     dy = gy - y
     distance = float(np.hypot(dx, dy))
     # wrap_angle(arctan2 − yaw): Python's float % has numpy's mod semantics (sign of divisor).
     bearing = (float(np.arctan2(dy, dx)) - yaw + math.pi) % (2.0 * math.pi) - math.pi
     max_range = contract.max_range_m
-    values = [min(max(v / max_range, 0.0), 1.0) for v in s[0].tolist()]
-    values.append(min(max(distance / contract.goal_distance_scale_m, 0.0), 1.0))
+    # np.clip(x, 0, 1) as a conditional expression (NaN stays NaN), much cheaper per call
+    values = [
+        0.0 if v < 0.0 else 1.0 if v > 1.0 else v for v in (r / max_range for r in sector_values)
+    ]
+    d = distance / contract.goal_distance_scale_m
+    values.append(0.0 if d < 0.0 else 1.0 if d > 1.0 else d)
     values.append(float(np.sin(bearing)))
     values.append(float(np.cos(bearing)))
-    values.extend(0.0 if v != v else min(max(v, -1.0), 1.0) for v in prev)  # NaN -> 0, clip
+    values.extend(_sanitize_one(v) for v in prev)  # nan_to_num then clip to [-1, 1]
     # Every entry is NaN or within [-1, 1], so the sum is finite exactly when all entries are.
     if not math.isfinite(math.fsum(values)):
         raise MaplessRuntimeError(
@@ -690,7 +716,12 @@ def _actions_array(actions: npt.ArrayLike) -> npt.NDArray[np.float64]:
 
 def _sanitize_one(value: float) -> float:
     """:func:`sanitize_actions` for one Python float (NaN -> 0, clip to [−1, 1])."""
-    return 0.0 if value != value else min(max(value, -1.0), 1.0)
+    return 0.0 if value != value else -1.0 if value < -1.0 else 1.0 if value > 1.0 else value
+
+
+def _clip_one(value: float, limit: float) -> float:
+    """np.clip(value, -limit, limit) for one non-NaN Python float."""
+    return -limit if value < -limit else limit if value > limit else value
 
 
 def _command_one(left: float, right: float, robot: RobotProfile) -> WheelCommands:
@@ -705,18 +736,18 @@ def _command_one(left: float, right: float, robot: RobotProfile) -> WheelCommand
     wheel_right = right * max_wheel
     v = 0.5 * (wheel_left + wheel_right)
     w = (wheel_right - wheel_left) / separation
-    v = min(max(v, -robot.max_linear_mps), robot.max_linear_mps)
-    w = min(max(w, -robot.max_angular_radps), robot.max_angular_radps)
+    v = _clip_one(v, robot.max_linear_mps)
+    w = _clip_one(w, robot.max_angular_radps)
     half = 0.5 * w * separation
-    wl = min(max(v - half, -max_wheel), max_wheel)
-    wr = min(max(v + half, -max_wheel), max_wheel)
+    wl = _clip_one(v - half, max_wheel)
+    wr = _clip_one(v + half, max_wheel)
     return WheelCommands(
         action=np.array([wl / max_wheel, wr / max_wheel]),
         wheel_mps=np.array([wl, wr]),
         wheel_radps=np.array([wl / robot.wheel_radius_m, wr / robot.wheel_radius_m]),
         # numpy scalars, exactly what the array code gives for one action
-        linear_x=cast(npt.NDArray[np.float64], np.float64(0.5 * (wl + wr))),
-        angular_z=cast(npt.NDArray[np.float64], np.float64((wr - wl) / separation)),
+        linear_x=cast("npt.NDArray[np.float64]", np.float64(0.5 * (wl + wr))),
+        angular_z=cast("npt.NDArray[np.float64]", np.float64((wr - wl) / separation)),
     )
 
 
