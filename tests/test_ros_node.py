@@ -1,0 +1,454 @@
+"""The ROS 2 node over real localhost DDS: node in its own process, test endpoints here.
+
+(a) real scans from every shared bag, replayed as live LaserScan messages, each get exactly one
+command, equal to what the same Controller computes offline; (b) the watchdog stops the robot
+when scans stop; (c) reaching the goal stops it; (d) bad messages get zero commands and a
+status that says why; plus: stale odometry, SIGINT/SIGTERM publish zero before exiting, a model
+for another contract is refused at startup.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from conftest import BAGS, require_shared
+
+from mapless.runtime import onnx_policy as op
+from mapless.runtime.contract import Contract
+from mapless.runtime.controller import Controller, ControllerConfig
+from mapless.runtime.onnx_policy import OnnxPolicy
+from mapless.sim.ros_bridge import (
+    NodeProcess,
+    RosEndpoint,
+    make_scan,
+    random_domain_id,
+)
+
+pytestmark = [pytest.mark.ros]
+
+ROBOT = Contract().robot
+MAX_WHEEL_RADPS = ROBOT.max_wheel_speed_mps / ROBOT.wheel_radius_m
+LDS = {"angle_min": 0.0, "angle_increment": 2 * math.pi / 360, "range_min": 0.12, "range_max": 3.5}
+
+
+def write_test_policy(path: Path, contract: Contract | None = None, seed: int = 0) -> Path:
+    """A small random MLP (14→16→2, tanh) as an ONNX file with mapless metadata.
+
+    Its outputs vary with every input, so a node that dropped or reordered a scan, or used a
+    stale pose, would give different commands than the offline Controller.
+    """
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    contract = contract or Contract()
+    rng = np.random.default_rng(seed)
+    w1 = rng.normal(0.0, 1.2, (14, 16)).astype(np.float32)
+    b1 = rng.normal(0.0, 0.3, 16).astype(np.float32)
+    w2 = rng.normal(0.0, 0.6, (16, 2)).astype(np.float32)
+    b2 = np.array([0.3, 0.2], dtype=np.float32)
+    graph = helper.make_graph(
+        [
+            helper.make_node("Gemm", ["obs", "w1", "b1"], ["z1"]),
+            helper.make_node("Tanh", ["z1"], ["h1"]),
+            helper.make_node("Gemm", ["h1", "w2", "b2"], ["z2"]),
+            helper.make_node("Tanh", ["z2"], ["action"]),
+        ],
+        "test_policy",
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", 14])],
+        [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["batch", 2])],
+        [
+            numpy_helper.from_array(w1, "w1"),
+            numpy_helper.from_array(b1, "b1"),
+            numpy_helper.from_array(w2, "w2"),
+            numpy_helper.from_array(b2, "b2"),
+        ],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    params = contract.to_dict()
+    helper.set_model_props(
+        model,
+        {
+            op.KEY_FORMAT: op.FORMAT,
+            op.KEY_FORMAT_VERSION: op.FORMAT_VERSION,
+            op.KEY_CONTRACT_VERSION: params["contract_version"],
+            op.KEY_CONTRACT_FINGERPRINT: contract.fingerprint,
+            op.KEY_CONTRACT: json.dumps(params),
+            op.KEY_OBS_DIM: "14",
+            op.KEY_ACTION_DIM: "2",
+            op.KEY_ARCHITECTURE: "test-mlp-14-16-2",
+        },
+    )
+    onnx.save(model, str(path))
+    return path
+
+
+@pytest.fixture(scope="module")
+def policy_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_test_policy(tmp_path_factory.mktemp("ros") / "test_policy.onnx")
+
+
+@pytest.fixture(scope="module")
+def domain_id() -> int:
+    return random_domain_id()
+
+
+@pytest.fixture
+def endpoint(domain_id: int) -> Iterator[RosEndpoint]:
+    with RosEndpoint(domain_id) as ep:
+        yield ep
+
+
+def start_node(policy: Path, domain_id: int, endpoint: RosEndpoint, **params: Any) -> NodeProcess:
+    node = NodeProcess(policy, domain_id, params)
+    try:
+        endpoint.wait_for_node(process=node)
+    except BaseException:
+        node.stop()
+        raise
+    return node
+
+
+def lds_scan(stamp_s: float, distance: float = 1.5, frame_id: str = "base_scan") -> Any:
+    """A TurtleBot3 LDS-01-shaped scan: a wall ``distance`` ahead-ish, open elsewhere."""
+    angles = np.arange(360) * LDS["angle_increment"]
+    ranges = np.where(np.cos(angles) > 0.5, distance / np.maximum(np.cos(angles), 1e-3), np.inf)
+    return make_scan(ranges, frame_id=frame_id, stamp_s=stamp_s, **LDS)
+
+
+class Stepper:
+    """Publishes odometry + a scan per step, each with a fresh stamp, and returns the answer."""
+
+    def __init__(self, endpoint: RosEndpoint) -> None:
+        self.ep = endpoint
+        self.stamp = 0.0
+        self.pose = (0.0, 0.0, 0.0)
+
+    def step(self, scan: Any = None, odom: bool = True, timeout_s: float = 2.0) -> dict[str, Any]:
+        self.stamp += 1.0
+        if odom:
+            self.ep.publish_odom(*self.pose)
+        msg = scan if scan is not None else lds_scan(0.0)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(self.stamp), 0
+        self.ep.publish_scan(msg)
+        return self.ep.wait_for_scan_answer(self.stamp, timeout_s)
+
+    def until(self, predicate: Any, timeout_s: float = 5.0, **kwargs: Any) -> dict[str, Any]:
+        """Step (at about 50 Hz) until an answer satisfies ``predicate``; return it."""
+        import time
+
+        end = time.monotonic() + timeout_s
+        last: dict[str, Any] = {}
+        while time.monotonic() < end:
+            last = self.step(**kwargs)
+            if predicate(last):
+                return last
+            self.ep.spin_for(0.02)
+        raise AssertionError(f"no answer satisfied the condition in {timeout_s} s; last {last}")
+
+
+def assert_zero(status: dict[str, Any]) -> None:
+    assert status["linear_x"] == 0.0 and status["angular_z"] == 0.0, status
+    assert status["wheel_radps"] == [0.0, 0.0], status
+
+
+def assert_in_limits(linear_x: float, angular_z: float, wheels: list[float]) -> None:
+    values = [linear_x, angular_z, *wheels]
+    assert all(math.isfinite(v) for v in values), values
+    assert abs(linear_x) <= ROBOT.max_linear_mps + 1e-9
+    assert abs(angular_z) <= ROBOT.max_angular_radps + 1e-9
+    assert len(wheels) == 2 and all(abs(w) <= MAX_WHEEL_RADPS + 1e-9 for w in wheels)
+
+
+def assert_outputs_consistent(ep: RosEndpoint) -> None:
+    """Every status has its /cmd_vel and wheel message (same order), each finite, in limits."""
+    assert ep.spin_until(
+        lambda: len(ep.commands) == len(ep.statuses) == len(ep.wheels), timeout_s=3.0
+    ), (len(ep.commands), len(ep.wheels), len(ep.statuses))
+    for (_, v, w), (_, wheels), (_, status) in zip(
+        ep.commands, ep.wheels, ep.statuses, strict=True
+    ):
+        assert (v, w) == (status["linear_x"], status["angular_z"])
+        assert wheels == status["wheel_radps"]
+        assert_in_limits(v, w, wheels)
+
+
+# --------------------------------------------------------------------------- (a) real bags
+
+
+def read_bag_scans(path: Path) -> list[Any]:
+    """Every LaserScan on /scan in a shared bag (ROS 1 or ROS 2, no type definitions needed)."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        conns = [
+            c
+            for c in reader.connections
+            if c.topic == "/scan" and c.msgtype == "sensor_msgs/msg/LaserScan"
+        ]
+        return [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(conns)]
+
+
+@pytest.mark.timeout(150)
+def test_replayed_bag_scans_get_one_matching_command_each(
+    policy_path: Path, domain_id: int, endpoint: RosEndpoint
+) -> None:
+    bags = {name: read_bag_scans(require_shared(BAGS[name])) for name in sorted(BAGS)}
+    assert all(len(scans) > 50 for scans in bags.values()), {k: len(v) for k, v in bags.items()}
+    pose, goal = (0.4, -0.3, 0.7), (4.0, -2.0)
+    offline = Controller(OnnxPolicy(policy_path), ControllerConfig())
+    offline.set_goal(*goal)
+    node = start_node(policy_path, domain_id, endpoint, goal_x=goal[0], goal_y=goal[1])
+    try:
+        stepper = Stepper(endpoint)
+        stepper.pose = pose
+        # Warm up until the node has odometry, then reset its previous action with an all-NaN
+        # scan (a fault commands zero), so it starts from the same state as `offline`.
+        stepper.until(lambda s: s["state"] == "running")
+        nan_scan = make_scan(np.full(360, np.nan), stamp_s=0.0, **LDS)
+        assert stepper.step(nan_scan)["fault"] == "no_valid_frontal_beam"
+        first = stepper.stamp + 1.0
+        expected: list[tuple[str, Any]] = []
+        for name, scans in bags.items():
+            for scan in scans:
+                msg = make_scan(
+                    scan.ranges,
+                    scan.angle_min,
+                    scan.angle_increment,
+                    scan.range_min,
+                    scan.range_max,
+                    frame_id=scan.header.frame_id,
+                )
+                offline.update_odom(*pose, stamp_s=0.0)
+                expected.append((name, offline.on_scan(msg, 0.0)))
+                stepper.step(msg)
+        assert_outputs_consistent(endpoint)
+    finally:
+        node.stop()
+
+    answers = [s for s in endpoint.scan_statuses() if s["scan_stamp"] >= first]
+    stamps = [s["scan_stamp"] for s in answers]
+    assert stamps == [first + i for i in range(len(expected))], "one answer per scan, in order"
+    running = {name: 0 for name in bags}
+    for (name, want), got in zip(expected, answers, strict=True):
+        assert got["state"] == want.state.value and got["fault"] == want.fault, (name, got)
+        np.testing.assert_array_equal(got["wheel_radps"], want.command.wheel_radps)
+        assert got["linear_x"] == float(want.command.linear_x)
+        assert got["angular_z"] == float(want.command.angular_z)
+        assert got["latency_ms"] is not None and got["latency_ms"] > 0
+        running[name] += got["state"] == "running" and got["wheel_radps"] != [0.0, 0.0]
+    # The comparison above is only meaningful if the policy actually drove on most scans.
+    for name, scans in bags.items():
+        assert running[name] >= 0.9 * len(scans), (name, running[name], len(scans))
+
+
+# --------------------------------------------------------------------------- (b) watchdog
+
+
+@pytest.mark.timeout(60)
+def test_watchdog_stops_the_robot_when_scans_stop(
+    policy_path: Path, domain_id: int, endpoint: RosEndpoint
+) -> None:
+    import time
+
+    timeout, rate = 0.3, 20.0
+    node = start_node(
+        policy_path,
+        domain_id,
+        endpoint,
+        goal_x=3.0,
+        goal_y=1.0,
+        scan_timeout=timeout,
+        watchdog_rate=rate,
+    )
+    try:
+        stepper = Stepper(endpoint)
+        running = stepper.until(lambda s: s["state"] == "running")
+        assert running["wheel_radps"] != [0.0, 0.0]
+        for _ in range(5):  # a few scans at 20 Hz, as a driver would send them
+            assert stepper.step()["state"] == "running"
+            endpoint.spin_for(0.05)
+        stepper.step()
+        t_last = time.monotonic()
+        n_before = len(endpoint.statuses)
+        assert endpoint.spin_until(
+            lambda: any(s["fault"] == "scan_timeout" for _, s in endpoint.statuses[n_before:]),
+            timeout_s=3.0,
+        ), "the watchdog never stopped the robot"
+        t_stop, stop = next(
+            (t, s) for t, s in endpoint.statuses[n_before:] if s["fault"] == "scan_timeout"
+        )
+        assert stop["trigger"] == "watchdog" and stop["state"] == "fault"
+        assert "no scan for" in stop["detail"]
+        assert_zero(stop)
+        assert timeout - 0.02 <= t_stop - t_last <= timeout + 1.0 / rate + 0.25, t_stop - t_last
+        # It keeps commanding zero while the scans stay away...
+        endpoint.spin_for(0.3)
+        later = [s for _, s in endpoint.statuses if _ > t_stop]
+        assert len(later) >= 3 and all(s["fault"] == "scan_timeout" for s in later)
+        for s in later:
+            assert_zero(s)
+        # ...and drives again when they come back.
+        assert stepper.until(lambda s: s["state"] == "running")["wheel_radps"] != [0.0, 0.0]
+        assert_outputs_consistent(endpoint)
+        assert endpoint.commands[-1][1:] != (0.0, 0.0)
+    finally:
+        node.stop()
+
+
+@pytest.mark.timeout(60)
+def test_stale_odometry_stops_the_robot(
+    policy_path: Path, domain_id: int, endpoint: RosEndpoint
+) -> None:
+    node = start_node(policy_path, domain_id, endpoint, goal_x=3.0, goal_y=1.0, odom_timeout=0.2)
+    try:
+        stepper = Stepper(endpoint)
+        stepper.until(lambda s: s["state"] == "running")
+        stale = stepper.until(lambda s: s["fault"] == "odometry_stale", odom=False)
+        assert "odometry is" in stale["detail"]
+        assert_zero(stale)
+        assert stepper.until(lambda s: s["state"] == "running")["wheel_radps"] != [0.0, 0.0]
+        assert_outputs_consistent(endpoint)
+    finally:
+        node.stop()
+
+
+# --------------------------------------------------------------------------- (c) goal
+
+
+@pytest.mark.timeout(60)
+def test_goal_from_goal_pose_topic_and_reaching_it_stops(
+    policy_path: Path, domain_id: int, endpoint: RosEndpoint
+) -> None:
+    node = start_node(policy_path, domain_id, endpoint, goal_tolerance=0.2)
+    try:
+        stepper = Stepper(endpoint)
+        waiting = stepper.until(lambda s: s["state"] == "no_goal")
+        assert waiting["goal"] is None
+        assert_zero(waiting)
+        # A goal in another frame is refused (no tf2 here): still no goal.
+        endpoint.publish_goal(1.0, 0.0, frame_id="map")
+        endpoint.spin_for(0.3)
+        assert stepper.step()["state"] == "no_goal"
+        assert "refusing goal in frame 'map'" in node.log()
+        endpoint.publish_goal(1.0, 0.0, frame_id="odom")
+        driving = stepper.until(lambda s: s["state"] == "running")
+        assert driving["goal"] == [1.0, 0.0]
+        assert driving["goal_distance_m"] == pytest.approx(1.0)
+        assert driving["wheel_radps"] != [0.0, 0.0]
+        stepper.pose = (0.7, 0.0, 0.3)
+        near = stepper.until(lambda s: s["goal_distance_m"] == pytest.approx(0.3))
+        assert near["state"] == "running" and near["wheel_radps"] != [0.0, 0.0]
+        stepper.pose = (0.85, 0.05, 0.3)
+        reached = stepper.until(lambda s: s["state"] == "goal_reached")
+        assert reached["goal_distance_m"] == pytest.approx(math.hypot(0.15, 0.05))
+        assert_zero(reached)
+        for _ in range(3):  # it stays stopped
+            again = stepper.step()
+            assert again["state"] == "goal_reached"
+            assert_zero(again)
+        assert_outputs_consistent(endpoint)
+        assert endpoint.commands[-1][1:] == (0.0, 0.0)
+    finally:
+        node.stop()
+
+
+# --------------------------------------------------------------------------- (d) bad messages
+
+
+@pytest.mark.timeout(60)
+def test_bad_scans_get_zero_commands_and_a_reason(
+    policy_path: Path, domain_id: int, endpoint: RosEndpoint
+) -> None:
+    node = start_node(
+        policy_path, domain_id, endpoint, goal_x=3.0, goal_y=1.0, scan_frame="base_scan"
+    )
+    try:
+        stepper = Stepper(endpoint)
+        stepper.until(lambda s: s["state"] == "running")
+        bad = {
+            "empty ranges": (make_scan([], **LDS), "scan_invalid", "no beams"),
+            "all NaN": (
+                make_scan(np.full(360, np.nan), **LDS),
+                "no_valid_frontal_beam",
+                "no valid",
+            ),
+            "wrong frame": (
+                lds_scan(0.0, frame_id="laser"),
+                "wrong_frame",
+                "frame_id is 'laser', expected 'base_scan'",
+            ),
+            "half coverage": (
+                make_scan(np.ones(90), 0.0, math.radians(1.0), 0.12, 3.5),
+                "scan_geometry",
+                "does not cover the frontal 180°",
+            ),
+        }
+        for name, (scan, fault, words) in bad.items():
+            good = stepper.step()
+            assert good["state"] == "running" and good["wheel_radps"] != [0.0, 0.0], name
+            answer = stepper.step(scan)
+            assert answer["state"] == "fault" and answer["fault"] == fault, (name, answer)
+            assert words in answer["detail"], (name, answer["detail"])
+            assert_zero(answer)
+        assert_outputs_consistent(endpoint)
+        # The twist that answered each bad scan really was zero on /cmd_vel.
+        for (_, v, w), (_, s) in zip(endpoint.commands, endpoint.statuses, strict=True):
+            if s["fault"]:
+                assert (v, w) == (0.0, 0.0)
+    finally:
+        node.stop()
+
+
+# --------------------------------------------------------------------------- shutdown, startup
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_publishes_zero_before_exiting(
+    policy_path: Path, domain_id: int, endpoint: RosEndpoint, sig: signal.Signals
+) -> None:
+    node = start_node(policy_path, domain_id, endpoint, goal_x=3.0, goal_y=1.0)
+    stepper = Stepper(endpoint)
+    try:
+        moving = stepper.until(lambda s: s["state"] == "running")
+        assert moving["wheel_radps"] != [0.0, 0.0]
+    finally:
+        code = node.stop(sig)
+    assert code == 0, node.log_tail()
+    assert endpoint.spin_until(
+        lambda: bool(endpoint.statuses) and endpoint.statuses[-1][1]["trigger"] == "shutdown",
+        timeout_s=3.0,
+    ), node.log_tail()
+    last = endpoint.statuses[-1][1]
+    assert last["state"] == "shutdown" and sig.name in last["detail"]
+    assert_zero(last)
+    assert_outputs_consistent(endpoint)
+    assert endpoint.commands[-1][1:] == (0.0, 0.0)
+    assert endpoint.wheels[-1][1] == [0.0, 0.0]
+
+
+@pytest.mark.timeout(30)
+def test_model_for_another_contract_is_refused_at_startup(
+    policy_path: Path, domain_id: int
+) -> None:
+    node = NodeProcess(policy_path, domain_id, {"robot_profile": "turtlebot3_waffle_pi"})
+    try:
+        code = node.process.wait(timeout=20)
+    finally:
+        node.stop()
+    log = node.log()
+    assert code == 2, log
+    assert "was made for contract" in log and "robot.name" in log, log
+    assert "turtlebot3_waffle_pi" in log
