@@ -1,0 +1,749 @@
+"""The batched simulator core: N independent worlds stepped together with numpy.
+
+Both the single :class:`~mapless.sim.env.NavEnv` (N = 1) and the vector
+:class:`~mapless.sim.env.NavVecEnv` are thin wrappers around :class:`BatchSim`, which is why
+their trajectories agree exactly for the same seeds.
+
+Per control step (``control_period_s``, 0.2 s):
+
+1. actions → wheel commands with the contract's ``actions_to_commands`` (nominal profile);
+2. optional actuation latency; the true wheels approach the commanded speed under the
+   profile's acceleration limit, integrated exactly (arcs) over ``substeps`` substeps;
+3. collisions: a numpy broad phase (clearance vs. the distance the footprint can sweep)
+   selects the worlds that might touch something; for those, pymunk contact detection
+   (``Space.shape_query`` of the footprint polygon) checks every substep and bisects the
+   contact time, and the robot stops at the last contact-free pose;
+4. LiDAR: vectorized raycasting, sensor randomization, optional sensor latency;
+5. the contract's ``compute_sectors_batch`` and ``build_states`` give the 14-dim state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pymunk
+
+from mapless.runtime.contract import (
+    Contract,
+    actions_to_commands,
+    build_states,
+    compute_sectors_batch,
+)
+from mapless.runtime.profiles import RobotProfile, load_profile
+from mapless.sim.config import SimConfig
+from mapless.sim.errors import SimError
+from mapless.sim.layout import Layout
+from mapless.sim.noise import StepNoise, normal, uniform
+from mapless.sim.raycast import cast_rays, clearance
+from mapless.sim.rewards import RewardInputs, get_reward
+from mapless.sim.sampling import GoalSpec, StartGoalSampler, line_of_sight
+from mapless.sim.scenarios import (
+    PAPER_FIXED_GOAL,
+    PAPER_FIXED_START,
+    easy_layout,
+    map_scenario_layout,
+    paper_layout,
+    procedural_layout,
+    seed_range,
+)
+
+log = logging.getLogger(__name__)
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+Bool = npt.NDArray[np.bool_]
+
+OUTCOME_RUNNING, OUTCOME_GOAL, OUTCOME_COLLISION, OUTCOME_TIMEOUT = 0, 1, 2, 3
+OUTCOME_NAMES = ("running", "goal", "collision", "timeout")
+
+#: Worlds with more edges than this raycast only those near the robot.
+CROP_EDGE_COUNT = 400
+#: Re-crop when the robot is this far from where the crop was made (m).
+RECROP_DISTANCE_M = 1.0
+BISECTION_ITERATIONS = 12
+# indices into the per-reset seed vector
+_S_LAYOUT, _S_STARTGOAL, _S_MOVING = 0, 1, 2
+_EPISODE_OPTIONS = (
+    "range_bias_max_m",
+    "max_range_clip_min_m",
+    "mount_yaw_error_max_rad",
+    "sensor_latency_max_steps",
+    "actuation_latency_max_steps",
+    "profile_scale_max",
+)
+
+
+def circumscribed_radius(robot: RobotProfile) -> float:
+    """Radius of the smallest origin-centred circle containing the footprint."""
+    r = robot.footprint_radius_m
+    for x, y in robot.footprint:
+        r = max(r, math.hypot(x, y))
+    return r
+
+
+def integrate(pose: F64, v: F64, w: F64, dt: F64) -> F64:
+    """Exact unicycle integration over dt with constant v, w (arcs); pose (N, 3)."""
+    half = 0.5 * w * dt
+    chord = v * dt * np.sinc(half / math.pi)
+    out = np.empty_like(pose)
+    mid = pose[:, 2] + half
+    out[:, 0] = pose[:, 0] + chord * np.cos(mid)
+    out[:, 1] = pose[:, 1] + chord * np.sin(mid)
+    out[:, 2] = np.mod(pose[:, 2] + w * dt + math.pi, 2 * math.pi) - math.pi
+    return out
+
+
+@dataclass
+class World:
+    """One env's episode: its layout, pymunk space, true robot and randomization draws."""
+
+    layout: Layout
+    sampler: StartGoalSampler
+    robot: RobotProfile  # true (possibly scaled) robot
+    radius: float  # circumscribed radius of the true footprint
+    space: pymunk.Space = field(repr=False)
+    body: pymunk.Body = field(repr=False)
+    shape: pymunk.Shape = field(repr=False)
+    moving_bodies: list[pymunk.Body] = field(default_factory=list, repr=False)
+    edges: F64 = field(default_factory=lambda: np.zeros((0, 4)))
+    anchor: F64 = field(default_factory=lambda: np.zeros(2))
+    mount_error: float = 0.0
+    range_bias: float = 0.0
+    range_clip: float = math.inf
+    sensor_delay: int = 0
+    actuation_delay: int = 0
+    scale: float = 1.0
+
+
+class BatchSim:
+    """N worlds stepped together. See the module docstring for one step's pipeline."""
+
+    def __init__(self, config: SimConfig, n_envs: int) -> None:
+        if n_envs < 1:
+            raise SimError(f"num_envs must be >= 1, got {n_envs}")
+        self.config = config
+        self.n = n_envs
+        self.robot = load_profile(config.robot)
+        self.contract = Contract.for_profile(self.robot)
+        self.sensor = config.sensor_config
+        self.spec = self.contract.sector_spec(self.sensor.mount_yaw_rad)
+        self.rand = config.rand
+        self.reward_fn = get_reward(config.reward)
+        self.goals = GoalSpec(
+            min_distance_m=float(config.min_goal_distance_m or 1.0),
+            max_distance_m=float(config.max_goal_distance_m or 5.0),
+            max_path_ratio=config.max_path_ratio,
+        )
+        self.max_steps = int(config.max_steps or 300)
+        self.dt = self.contract.control_period_s
+        self.step_length = self.robot.max_linear_mps * self.dt
+        b = self.sensor.n_beams
+        n = n_envs
+        self.rngs: list[np.random.Generator | None] = [None] * n
+        self.worlds: list[World | None] = [None] * n
+        self.pose = np.zeros((n, 3))  # true pose
+        self.odom = np.zeros((n, 3))  # what the robot's odometry says
+        self.wheels = np.zeros((n, 2))  # true rim speeds (m/s)
+        self.prev_action = np.zeros((n, 2))
+        self.goal = np.zeros((n, 2))
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.ep_return = np.zeros(n)
+        self.distance = np.zeros(n)
+        self.ranges = np.full((n, b), np.inf, dtype=np.float32)  # latest observed scan
+        self.sectors = np.zeros((n, 9), dtype=np.float32)
+        self.trajectories: list[list[tuple[float, float]]] = [[] for _ in range(n)]
+        self.record_trajectories = False
+        # latency queues
+        r = self.rand
+        self.act_queue = np.zeros((n, r.actuation_latency_max_steps + 1, 2))
+        self.scan_queue = np.full((n, r.sensor_latency_max_steps + 1, b), np.inf, np.float32)
+        self.act_delay = np.zeros(n, dtype=np.int64)
+        self.scan_delay = np.zeros(n, dtype=np.int64)
+        # per-env true robot parameters
+        self.true_radius = np.full(n, self.robot.wheel_radius_m)
+        self.true_sep = np.full(n, self.robot.wheel_separation_m)
+        self.true_max_wheel = np.full(n, self.robot.max_wheel_speed_mps)
+        self.true_accel = np.full(n, self.robot.max_wheel_accel_mps2)
+        self.body_radius = np.full(n, circumscribed_radius(self.robot))
+        self.mount_error = np.zeros(n)
+        self.range_bias = np.zeros(n)
+        self.range_clip = np.full(n, np.inf)
+        # per-step noise streams (only for options that are on)
+        self.noise: dict[str, StepNoise] = {}
+        if r.range_noise_std_m > 0:
+            self.noise["range_noise"] = StepNoise(n, (b,), normal)
+        if r.dropout_prob > 0:
+            self.noise["dropout"] = StepNoise(n, (b,), uniform)
+        if r.wheel_noise_std > 0:
+            self.noise["wheel_noise"] = StepNoise(n, (2,), normal)
+        if r.slip_max > 0:
+            self.noise["slip"] = StepNoise(n, (2,), uniform)
+        if r.control_jitter > 0:
+            self.noise["jitter"] = StepNoise(n, (1,), uniform)
+        # moving obstacles: flat arrays over all envs
+        k = config.moving_obstacles
+        self.n_moving = k
+        self.mov_a = np.zeros((n, k, 2))
+        self.mov_b = np.zeros((n, k, 2))
+        self.mov_s = np.zeros((n, k))
+        self.mov_dir = np.ones((n, k))
+        self.mov_len = np.ones((n, k))
+        self.mov_pos = np.zeros((n, k, 2))
+        self._dirty = True
+        self._flat: dict[str, Any] = {}
+        self.max_clearance_radius = circumscribed_radius(
+            self.robot.scaled(1.0 + r.profile_scale_max)
+        )
+
+    # ------------------------------------------------------------------ seeding / reset
+
+    def seed_env(self, i: int, rng: np.random.Generator) -> None:
+        """Give env i a freshly seeded generator (its ``np_random``)."""
+        self.rngs[i] = rng
+        seeds = rng.integers(0, 2**63 - 1, size=8)
+        for j, name in enumerate(("range_noise", "dropout", "wheel_noise", "slip", "jitter")):
+            if name in self.noise:
+                self.noise[name].seed(i, int(seeds[j]))
+
+    def _layout(self, rng: np.random.Generator) -> Layout:
+        c = self.config
+        if c.scenario == "paper":
+            return paper_layout()
+        if c.scenario == "easy":
+            return easy_layout()
+        if c.scenario == "procedural":
+            if c.layout_seed is not None:
+                return procedural_layout(int(c.layout_seed))
+            seeds = seed_range(c.split)
+            return procedural_layout(int(seeds[int(rng.integers(len(seeds)))]))
+        if c.scenario == "map":
+            return map_scenario_layout(str(c.map_yaml))
+        raise SimError(f"unknown scenario {c.scenario!r}")
+
+    _samplers: dict[tuple[int, float, GoalSpec], StartGoalSampler] = {}  # noqa: RUF012
+
+    def _sampler(self, layout: Layout) -> StartGoalSampler:
+        key = (id(layout), round(self.max_clearance_radius, 4), self.goals)
+        s = BatchSim._samplers.get(key)
+        if s is None or s.layout is not layout:
+            if len(BatchSim._samplers) > 4096:
+                BatchSim._samplers.clear()
+            s = StartGoalSampler(layout, self.max_clearance_radius, self.goals)
+            BatchSim._samplers[key] = s
+        return s
+
+    def reset_env(self, i: int) -> None:
+        """Start a new episode in env i (using and advancing its generator)."""
+        rng = self.rngs[i]
+        if rng is None:
+            rng = np.random.default_rng()
+            self.seed_env(i, rng)
+        assert rng is not None
+        seeds = rng.integers(0, 2**63 - 1, size=16)
+        c = self.config
+        r = self.rand
+        layout = self._layout(np.random.default_rng(int(seeds[_S_LAYOUT])))
+        sampler = self._sampler(layout)
+        ep: dict[str, float] = {}
+        for j, name in enumerate(_EPISODE_OPTIONS):
+            g = np.random.default_rng(int(seeds[3 + j]))
+            ep[name] = float(g.random())
+        scale = 1.0 + r.profile_scale_max * (2.0 * ep["profile_scale_max"] - 1.0)
+        true_robot = self.robot.scaled(scale) if r.profile_scale_max > 0 else self.robot
+        start = c.start
+        goal = c.goal
+        if c.fixed_start_goal:
+            start = start or PAPER_FIXED_START
+            goal = goal or PAPER_FIXED_GOAL
+        start_pose, goal_xy = sampler.sample(
+            np.random.default_rng(int(seeds[_S_STARTGOAL])), start=start, goal=goal
+        )
+        world = self._build_world(layout, sampler, true_robot, scale, start_pose)
+        world.range_bias = r.range_bias_max_m * (2.0 * ep["range_bias_max_m"] - 1.0)
+        if r.max_range_clip_min_m > 0:
+            lo = min(r.max_range_clip_min_m, self.sensor.range_max_m)
+            world.range_clip = lo + (self.sensor.range_max_m - lo) * ep["max_range_clip_min_m"]
+        world.mount_error = r.mount_yaw_error_max_rad * (2.0 * ep["mount_yaw_error_max_rad"] - 1)
+        n_sensor = r.sensor_latency_max_steps + 1
+        n_act = r.actuation_latency_max_steps + 1
+        world.sensor_delay = math.floor(ep["sensor_latency_max_steps"] * n_sensor)
+        world.actuation_delay = math.floor(ep["actuation_latency_max_steps"] * n_act)
+        self.worlds[i] = world
+        self.pose[i] = start_pose
+        self.odom[i] = start_pose
+        self.goal[i] = goal_xy
+        self.wheels[i] = 0.0
+        self.prev_action[i] = 0.0
+        self.steps[i] = 0
+        self.ep_return[i] = 0.0
+        self.act_queue[i] = 0.0
+        self.act_delay[i] = world.actuation_delay
+        self.scan_delay[i] = world.sensor_delay
+        self.true_radius[i] = true_robot.wheel_radius_m
+        self.true_sep[i] = true_robot.wheel_separation_m
+        self.true_max_wheel[i] = true_robot.max_wheel_speed_mps
+        self.true_accel[i] = true_robot.max_wheel_accel_mps2
+        self.body_radius[i] = world.radius
+        self.mount_error[i] = world.mount_error
+        self.range_bias[i] = world.range_bias
+        self.range_clip[i] = world.range_clip
+        self._reset_moving(
+            i, np.random.default_rng(int(seeds[_S_MOVING])), sampler, start_pose, goal_xy
+        )
+        self.trajectories[i] = [(float(start_pose[0]), float(start_pose[1]))]
+        self._dirty = True
+
+    def _build_world(
+        self,
+        layout: Layout,
+        sampler: StartGoalSampler,
+        robot: RobotProfile,
+        scale: float,
+        start: F64,
+    ) -> World:
+        space = pymunk.Space()
+        body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        if robot.footprint:
+            shape: pymunk.Shape = pymunk.Poly(body, [tuple(p) for p in robot.footprint])
+        else:
+            shape = pymunk.Circle(body, robot.footprint_radius_m)
+        world = World(
+            layout=layout,
+            sampler=sampler,
+            robot=robot,
+            radius=circumscribed_radius(robot),
+            space=space,
+            body=body,
+            shape=shape,
+            scale=scale,
+        )
+        self._fill_space(world, start[:2])
+        return world
+
+    def _fill_space(self, world: World, center: F64) -> None:
+        """(Re)build the world's pymunk space and local edge set around ``center``."""
+        layout = world.layout
+        space = pymunk.Space()  # fresh: Chipmunk keeps hidden contact caches
+        sb = space.static_body
+        edges = layout.edges
+        if edges.shape[0] > CROP_EDGE_COUNT:
+            edges = _edges_near(edges, center, self.sensor.range_max_m + 2 * RECROP_DISTANCE_M)
+        world.edges = edges
+        world.anchor = np.array(center, dtype=np.float64)
+        shapes: list[pymunk.Shape] = []
+        if layout.edges_are_collision:
+            shapes += [pymunk.Segment(sb, (e[0], e[1]), (e[2], e[3]), 0.0) for e in edges]
+        else:
+            shapes += [pymunk.Poly(sb, [tuple(p) for p in poly]) for poly in layout.polygons]
+        shapes += [
+            pymunk.Circle(sb, float(c[2]), (float(c[0]), float(c[1]))) for c in layout.circles
+        ]
+        if shapes:
+            space.add(*shapes)
+        bodies = []
+        for _ in range(self.n_moving):
+            mb = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            space.add(mb, pymunk.Circle(mb, self.config.moving_obstacle_radius_m))
+            bodies.append(mb)
+        world.space = space
+        world.moving_bodies = bodies
+
+    def _reset_moving(
+        self, i: int, rng: np.random.Generator, sampler: StartGoalSampler, start: F64, goal: F64
+    ) -> None:
+        k = self.n_moving
+        if k == 0:
+            return
+        r_obs = self.config.moving_obstacle_radius_m
+        clear = sampler.layout.clear(r_obs + 0.02)
+        centers = sampler.layout.cell_centers().reshape(-1, 2)[np.flatnonzero(clear.reshape(-1))]
+        keep = self.body_radius[i] + r_obs + 0.3
+        for j in range(k):
+            for _ in range(100):
+                a = centers[rng.integers(centers.shape[0])]
+                ang = rng.uniform(-math.pi, math.pi)
+                length = rng.uniform(1.0, 3.0)
+                b = a + length * np.array([math.cos(ang), math.sin(ang)])
+                if not line_of_sight(clear, sampler.layout, a, b):
+                    continue
+                if (
+                    _point_seg_dist(start[:2], a, b) < keep
+                    or _point_seg_dist(goal, a, b) < r_obs + 0.3
+                ):
+                    continue
+                break
+            else:
+                a = b = np.array([1e6 + 10 * j, 1e6])  # nowhere to put it: park it far away
+                length = 1.0
+            self.mov_a[i, j] = a
+            self.mov_b[i, j] = b
+            self.mov_len[i, j] = max(float(np.hypot(*(b - a))), 1e-6)
+            self.mov_s[i, j] = rng.uniform(0, self.mov_len[i, j])
+            self.mov_dir[i, j] = 1.0 if rng.random() < 0.5 else -1.0
+        self._update_moving_pos(np.array([i]))
+
+    def _update_moving_pos(self, envs: I64) -> None:
+        u = (self.mov_s[envs] / self.mov_len[envs])[..., None]
+        self.mov_pos[envs] = self.mov_a[envs] * (1 - u) + self.mov_b[envs] * u
+
+    def _advance_moving(self, dt: F64) -> tuple[F64, F64]:
+        """Move obstacles by dt (per env); returns (positions before, after)."""
+        before = self.mov_pos.copy()
+        s = self.mov_s + self.mov_dir * self.config.moving_obstacle_speed_mps * dt[:, None]
+        over = s > self.mov_len
+        s = np.where(over, 2 * self.mov_len - s, s)
+        self.mov_dir = np.where(over, -1.0, self.mov_dir)
+        under = s < 0
+        s = np.where(under, -s, s)
+        self.mov_dir = np.where(under, 1.0, self.mov_dir)
+        self.mov_s = np.clip(s, 0, self.mov_len)
+        self._update_moving_pos(np.arange(self.n))
+        return before, self.mov_pos.copy()
+
+    # ------------------------------------------------------------------ geometry
+
+    def _geometry(self) -> dict[str, Any]:
+        if self._dirty:
+            seg_env, segs, circ_env, circs = [], [], [], []
+            for i, w in enumerate(self.worlds):
+                if w is None:
+                    continue
+                seg_env.append(np.full(w.edges.shape[0], i, dtype=np.int64))
+                segs.append(w.edges)
+                c = w.layout.circles
+                circ_env.append(np.full(c.shape[0], i, dtype=np.int64))
+                circs.append(c)
+            n_static = sum(c.shape[0] for c in circs)
+            if self.n_moving:
+                circ_env.append(np.repeat(np.arange(self.n, dtype=np.int64), self.n_moving))
+                circs.append(np.zeros((self.n * self.n_moving, 3)))
+            self._flat = {
+                "seg_env": np.concatenate(seg_env) if seg_env else np.zeros(0, np.int64),
+                "segs": np.concatenate(segs) if segs else np.zeros((0, 4)),
+                "circ_env": np.concatenate(circ_env) if circ_env else np.zeros(0, np.int64),
+                "circs": np.concatenate(circs) if circs else np.zeros((0, 3)),
+                "n_static_circles": n_static,
+            }
+            self._dirty = False
+        if self.n_moving:
+            f = self._flat
+            m = f["circs"][f["n_static_circles"] :]
+            m[:, 0:2] = self.mov_pos.reshape(-1, 2)
+            m[:, 2] = self.config.moving_obstacle_radius_m
+        return self._flat
+
+    def _maybe_recrop(self) -> None:
+        for i, w in enumerate(self.worlds):
+            if w is None or w.layout.edges.shape[0] <= CROP_EDGE_COUNT:
+                continue
+            if float(np.hypot(*(self.pose[i, :2] - w.anchor))) > RECROP_DISTANCE_M:
+                self._fill_space(w, self.pose[i, :2])
+                self._dirty = True
+
+    # ------------------------------------------------------------------ sensing
+
+    def scan(self, envs: I64 | None = None) -> npt.NDArray[np.float32]:
+        """Simulated LaserScan ranges of the listed envs (after sensor randomization)."""
+        if envs is None:
+            envs = np.arange(self.n)
+        g = self._geometry()
+        s = self.sensor
+        pose = self.pose
+        c, sn = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+        origins = np.stack(
+            [
+                pose[:, 0] + c * s.mount_x_m - sn * s.mount_y_m,
+                pose[:, 1] + sn * s.mount_x_m + c * s.mount_y_m,
+            ],
+            axis=1,
+        )
+        base = pose[:, 2] + s.mount_yaw_rad + self.mount_error + s.angle_min_rad
+        if envs.size == self.n:
+            ranges = cast_rays(
+                origins,
+                base,
+                s.n_beams,
+                s.angle_increment_rad,
+                g["seg_env"],
+                g["segs"],
+                g["circ_env"],
+                g["circs"],
+            )
+        else:
+            remap = np.full(self.n, -1, dtype=np.int64)
+            remap[envs] = np.arange(envs.size)
+            sm = remap[g["seg_env"]] >= 0
+            cm = remap[g["circ_env"]] >= 0
+            ranges = cast_rays(
+                origins[envs],
+                base[envs],
+                s.n_beams,
+                s.angle_increment_rad,
+                remap[g["seg_env"][sm]],
+                g["segs"][sm],
+                remap[g["circ_env"][cm]],
+                g["circs"][cm],
+            )
+        return self._sensor_model(ranges, envs)
+
+    def _sensor_model(self, ranges: F64, envs: I64) -> npt.NDArray[np.float32]:
+        r = self.rand
+        s = self.sensor
+        out = ranges
+        if r.max_range_clip_min_m > 0:
+            out = np.where(out > self.range_clip[envs, None], np.inf, out)
+        if r.range_bias_max_m > 0:
+            out = out + self.range_bias[envs, None]
+        if "range_noise" in self.noise:
+            out = out + r.range_noise_std_m * self.noise["range_noise"].take(envs)
+        out = np.where(out > s.range_max_m, np.inf, np.maximum(out, 0.0))
+        if "dropout" in self.noise:
+            drop = self.noise["dropout"].take(envs) < r.dropout_prob
+            value = {"nan": np.nan, "inf": np.inf, "zero": 0.0}[r.dropout_value]
+            out = np.where(drop, value, out)
+        return np.asarray(out, dtype=np.float32)
+
+    def _observe(self, envs: I64, fresh: npt.NDArray[np.float32], reset: bool) -> None:
+        """Push fresh scans through the sensor-latency queue and build sectors."""
+        if self.scan_queue.shape[1] > 1:
+            if reset:
+                self.scan_queue[envs] = fresh[:, None, :]
+            else:
+                self.scan_queue[envs] = np.roll(self.scan_queue[envs], 1, axis=1)
+                self.scan_queue[envs, 0] = fresh
+            observed = self.scan_queue[envs, self.scan_delay[envs]]
+        else:
+            observed = fresh
+        self.ranges[envs] = observed
+        s = self.sensor
+        sec = compute_sectors_batch(
+            observed,
+            s.angle_min_rad,
+            s.angle_increment_rad,
+            s.range_min_m,
+            s.range_max_m,
+            self.spec,
+        )
+        self.sectors[envs] = sec.distances
+
+    def observations(self, envs: I64 | None = None) -> npt.NDArray[np.float32]:
+        """The contract state (N, 14) from the latest sectors, odometry, goal, action."""
+        if envs is None:
+            envs = np.arange(self.n)
+        return build_states(
+            self.sectors[envs],
+            self.odom[envs],
+            self.goal[envs],
+            self.prev_action[envs],
+            self.contract,
+        )
+
+    def reset_envs(self, envs: I64) -> npt.NDArray[np.float32]:
+        """Reset the listed envs; returns their observations."""
+        for i in envs.tolist():
+            self.reset_env(i)
+        self._observe(envs, self.scan(envs), reset=True)
+        dist = np.hypot(*(self.goal[envs] - self.odom[envs, :2]).T)
+        self.distance[envs] = dist
+        return self.observations(envs)
+
+    # ------------------------------------------------------------------ stepping
+
+    def step(
+        self, actions: npt.ArrayLike
+    ) -> tuple[npt.NDArray[np.float32], F64, Bool, Bool, dict[str, Any]]:
+        """Advance every env one control period. Returns obs, reward, terminated, truncated, info.
+
+        Envs that finish are NOT reset here (the vector env does that).
+        """
+        a = np.asarray(actions, dtype=np.float64).reshape(self.n, 2)
+        n = self.n
+        all_envs = np.arange(n)
+        cmd = actions_to_commands(a, self.robot)
+        radps = cmd.wheel_radps
+        if self.act_queue.shape[1] > 1:
+            self.act_queue = np.roll(self.act_queue, 1, axis=1)
+            self.act_queue[:, 0] = radps
+            radps = self.act_queue[all_envs, self.act_delay]
+        target = np.clip(
+            radps * self.true_radius[:, None],
+            -self.true_max_wheel[:, None],
+            self.true_max_wheel[:, None],
+        )
+        dt = np.full(n, self.dt)
+        if "jitter" in self.noise:
+            dt = dt * (
+                1.0
+                + self.rand.control_jitter * (2.0 * self.noise["jitter"].take(all_envs)[:, 0] - 1.0)
+            )
+        noise_f = np.ones((n, 2))
+        if "wheel_noise" in self.noise:
+            noise_f = 1.0 + self.rand.wheel_noise_std * self.noise["wheel_noise"].take(all_envs)
+        slip = np.zeros((n, 2))
+        if "slip" in self.noise:
+            slip = self.rand.slip_max * self.noise["slip"].take(all_envs)
+        k_sub = self.config.substeps
+        dts = dt / k_sub
+        poses = [self.pose.copy()]
+        odoms = [self.odom.copy()]
+        speeds: list[tuple[F64, F64, F64, F64]] = []
+        wheels = self.wheels
+        nominal_r = self.robot.wheel_radius_m
+        nominal_sep = self.robot.wheel_separation_m
+        sweep = np.zeros(n)
+        for _ in range(k_sub):
+            dv = np.clip(
+                target - wheels, -(self.true_accel * dts)[:, None], (self.true_accel * dts)[:, None]
+            )
+            wheels = wheels + dv
+            turning = wheels * noise_f
+            ground = turning * (1.0 - slip)
+            v = 0.5 * (ground[:, 0] + ground[:, 1])
+            w = (ground[:, 1] - ground[:, 0]) / self.true_sep
+            enc = turning * (nominal_r / self.true_radius)[:, None]
+            vo = 0.5 * (enc[:, 0] + enc[:, 1])
+            wo = (enc[:, 1] - enc[:, 0]) / nominal_sep
+            poses.append(integrate(poses[-1], v, w, dts))
+            odoms.append(integrate(odoms[-1], vo, wo, dts))
+            speeds.append((v, w, vo, wo))
+            sweep += (np.abs(v) + np.abs(w) * self.body_radius) * dts
+        self.wheels = wheels
+        mov_before = mov_after = None
+        if self.n_moving:
+            mov_before, mov_after = self._advance_moving(dt)
+            sweep += self.config.moving_obstacle_speed_mps * dt
+        # ---- collisions: numpy broad phase, pymunk narrow phase
+        g = self._geometry()  # moving obstacles at their new positions
+        geo_circs = g["circs"]
+        if self.n_moving:
+            # broad phase against the obstacles' positions at the start of the step
+            geo_circs = geo_circs.copy()
+            geo_circs[g["n_static_circles"] :, 0:2] = mov_before.reshape(-1, 2)
+        clear0 = clearance(
+            self.pose[:, :2], all_envs, g["seg_env"], g["segs"], g["circ_env"], geo_circs, n
+        )
+        near = np.flatnonzero(clear0 <= self.body_radius + sweep + 1e-6)
+        collided = np.zeros(n, dtype=bool)
+        final_pose = poses[-1]
+        final_odom = odoms[-1]
+        for i in near.tolist():
+            hit = self._narrow_phase(i, poses, odoms, speeds, dts, mov_before, mov_after)
+            if hit is not None:
+                collided[i] = True
+                final_pose[i], final_odom[i] = hit
+                self.wheels[i] = 0.0
+        self.pose = final_pose
+        self.odom = final_odom
+        self.prev_action = cmd.action.copy()
+        self.steps += 1
+        self._maybe_recrop()
+        if self.record_trajectories:
+            for i in range(n):
+                self.trajectories[i].append((float(self.pose[i, 0]), float(self.pose[i, 1])))
+        # ---- sensing and state
+        self._observe(all_envs, self.scan(all_envs), reset=False)
+        prev_distance = self.distance.copy()
+        distance = np.hypot(self.goal[:, 0] - self.odom[:, 0], self.goal[:, 1] - self.odom[:, 1])
+        self.distance = distance
+        reached = distance <= self.config.goal_tolerance_m
+        collided &= ~reached
+        timed_out = (self.steps >= self.max_steps) & ~reached & ~collided
+        reward = self.reward_fn(
+            RewardInputs(
+                prev_distance=prev_distance,
+                distance=distance,
+                reached=reached,
+                collided=collided,
+                timed_out=timed_out,
+                steps=self.steps,
+                max_steps=self.max_steps,
+                min_range=self.sectors.min(axis=1).astype(np.float64),
+                step_length=self.step_length,
+            )
+        )
+        self.ep_return += reward
+        obs = self.observations(all_envs)
+        outcome = np.zeros(n, dtype=np.int64)
+        outcome[reached] = OUTCOME_GOAL
+        outcome[collided] = OUTCOME_COLLISION
+        outcome[timed_out] = OUTCOME_TIMEOUT
+        info = {
+            "episode_outcome": outcome,
+            "episode_return": self.ep_return.copy(),
+            "episode_length": self.steps.copy(),
+            "goal_distance": distance.copy(),
+            "is_success": reached.copy(),
+            "collision": collided.copy(),
+        }
+        return obs, reward, reached | collided, timed_out, info
+
+    def _narrow_phase(
+        self,
+        i: int,
+        poses: list[F64],
+        odoms: list[F64],
+        speeds: list[tuple[F64, F64, F64, F64]],
+        dts: F64,
+        mov_before: F64 | None,
+        mov_after: F64 | None,
+    ) -> tuple[F64, F64] | None:
+        """pymunk contact detection along env i's substeps: (pose, odom) at contact, or None."""
+        w = self.worlds[i]
+        assert w is not None
+        k_sub = len(speeds)
+
+        def touches(pose: F64, tau: float) -> bool:
+            w.body.position = (float(pose[0]), float(pose[1]))
+            w.body.angle = float(pose[2])
+            if w.moving_bodies and mov_before is not None and mov_after is not None:
+                pos = mov_before[i] * (1 - tau) + mov_after[i] * tau
+                for mb, p in zip(w.moving_bodies, pos, strict=True):
+                    mb.position = (float(p[0]), float(p[1]))
+            return bool(w.space.shape_query(w.shape))
+
+        if touches(poses[0][i], 0.0):
+            return poses[0][i].copy(), odoms[0][i].copy()
+        for k in range(1, k_sub + 1):
+            if not touches(poses[k][i], k / k_sub):
+                continue
+            v, om, vo, wo = (s[i : i + 1] for s in speeds[k - 1])
+            lo, hi = 0.0, 1.0
+            p0 = poses[k - 1][i : i + 1]
+            for _ in range(BISECTION_ITERATIONS):
+                mid = 0.5 * (lo + hi)
+                p = integrate(p0, v, om, dts[i : i + 1] * mid)[0]
+                if touches(p, (k - 1 + mid) / k_sub):
+                    hi = mid
+                else:
+                    lo = mid
+            pose = integrate(p0, v, om, dts[i : i + 1] * lo)[0]
+            odom = integrate(odoms[k - 1][i : i + 1], vo, wo, dts[i : i + 1] * lo)[0]
+            return pose, odom
+        return None
+
+
+def _point_seg_dist(p: F64, a: F64, b: F64) -> float:
+    e = b - a
+    ll = float(e @ e)
+    u = 0.0 if ll == 0 else float(np.clip((p - a) @ e / ll, 0.0, 1.0))
+    return float(np.hypot(*(p - a - u * e)))
+
+
+def _edges_near(edges: F64, center: F64, radius: float) -> F64:
+    ax, ay = edges[:, 0], edges[:, 1]
+    ex, ey = edges[:, 2] - ax, edges[:, 3] - ay
+    ll = np.maximum(ex * ex + ey * ey, 1e-18)
+    u = np.clip(((center[0] - ax) * ex + (center[1] - ay) * ey) / ll, 0.0, 1.0)
+    d = np.hypot(center[0] - ax - u * ex, center[1] - ay - u * ey)
+    return edges[d <= radius]
+
+
+def config_replace(config: SimConfig, **changes: Any) -> SimConfig:
+    """A copy of a config with some options changed."""
+    return dataclasses.replace(config, **changes)

@@ -1,0 +1,227 @@
+"""Static worlds: convex polygons, circles and one-sided edges, plus a traversability grid.
+
+Every scenario (the paper's room, procedural layouts, map_server maps) produces a
+:class:`Layout`. Raycasting uses its edges and circles; pymunk collision uses its polygons
+(or edges, for maps) and circles; start/goal sampling uses its ``free`` grid.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from mapless.sim.errors import SimError
+
+F64 = npt.NDArray[np.float64]
+Bool = npt.NDArray[np.bool_]
+
+
+def box(cx: float, cy: float, w: float, h: float, yaw: float = 0.0) -> F64:
+    """A rectangle centred at (cx, cy), width w (x), height h (y), as a CCW (4, 2) polygon."""
+    hx, hy = w / 2.0, h / 2.0
+    pts = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+    c, s = math.cos(yaw), math.sin(yaw)
+    rot = np.array([[c, -s], [s, c]])
+    return np.asarray(pts @ rot.T + np.array([cx, cy]), dtype=np.float64)
+
+
+def ccw(poly: F64) -> F64:
+    """The polygon with counter-clockwise vertex order."""
+    x, y = poly[:, 0], poly[:, 1]
+    area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+    return poly if area > 0 else poly[::-1].copy()
+
+
+def polygon_edges(polys: list[F64]) -> F64:
+    """One-sided edges (ax, ay, bx, by) of CCW polygons: the outside is on each edge's right."""
+    if not polys:
+        return np.zeros((0, 4))
+    out = []
+    for p in polys:
+        q = ccw(np.asarray(p, dtype=np.float64))
+        out.append(np.concatenate([q, np.roll(q, -1, axis=0)], axis=1))
+    return np.concatenate(out, axis=0)
+
+
+def point_segment_distance(points: F64, edges: F64) -> F64:
+    """(P, E) distances from points (P, 2) to segments (E, 4)."""
+    px = points[:, 0:1]
+    py = points[:, 1:2]
+    ax, ay = edges[None, :, 0], edges[None, :, 1]
+    ex, ey = edges[None, :, 2] - ax, edges[None, :, 3] - ay
+    ll = np.maximum(ex * ex + ey * ey, 1e-18)
+    u = np.clip(((px - ax) * ex + (py - ay) * ey) / ll, 0.0, 1.0)
+    return np.asarray(np.hypot(px - ax - u * ex, py - ay - u * ey), dtype=np.float64)
+
+
+def points_in_polygons(points: F64, polys: list[F64]) -> Bool:
+    """(P,) True where a point lies inside any of the convex polygons."""
+    inside = np.zeros(points.shape[0], dtype=bool)
+    for p in polys:
+        q = ccw(np.asarray(p, dtype=np.float64))
+        a = q
+        b = np.roll(q, -1, axis=0)
+        ex = (b[:, 0] - a[:, 0])[None, :]
+        ey = (b[:, 1] - a[:, 1])[None, :]
+        cross = ex * (points[:, 1:2] - a[None, :, 1]) - ey * (points[:, 0:1] - a[None, :, 0])
+        inside |= np.all(cross >= 0.0, axis=1)
+    return inside
+
+
+@dataclass
+class Layout:
+    """A static world.
+
+    Attributes:
+        name: for messages and renders.
+        bounds: (xmin, ymin, xmax, ymax) of the area of interest (rendering, sampling).
+        polygons: convex obstacle polygons (pymunk Poly shapes; their edges are raycast).
+        circles: (C, 3) cx, cy, radius.
+        edges: (E, 4) one-sided edges for raycasting (free side on the right). For polygon
+            worlds these are the polygons' edges; for maps the obstacle-cell boundaries.
+        edges_are_collision: True for maps: pymunk collides with the edges (as thin
+            segments) instead of polygons.
+        free: traversability grid (rows = y, from ``grid_origin`` upward), True where a
+            cell is known free space (before inflating by the robot).
+        grid_origin: world (x, y) of cell (0, 0)'s lower-left corner.
+        grid_res: cell size in metres.
+    """
+
+    name: str
+    bounds: tuple[float, float, float, float]
+    polygons: list[F64] = field(default_factory=list)
+    circles: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+    edges: F64 = field(default_factory=lambda: np.zeros((0, 4)))
+    edges_are_collision: bool = False
+    free: Bool = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
+    grid_origin: tuple[float, float] = (0.0, 0.0)
+    grid_res: float = 0.05
+    _clear_cache: dict[float, Bool] = field(default_factory=dict, repr=False)
+
+    def cell_centers(self) -> F64:
+        """(H, W, 2) world coordinates of every grid cell's centre."""
+        h, w = self.free.shape
+        xs = self.grid_origin[0] + (np.arange(w) + 0.5) * self.grid_res
+        ys = self.grid_origin[1] + (np.arange(h) + 0.5) * self.grid_res
+        gx, gy = np.meshgrid(xs, ys)
+        return np.stack([gx, gy], axis=-1)
+
+    def world_to_cell(
+        self, xy: npt.ArrayLike
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        """(row, col) of the cells containing world points (..., 2)."""
+        p = np.asarray(xy, dtype=np.float64)
+        col = np.floor((p[..., 0] - self.grid_origin[0]) / self.grid_res).astype(np.int64)
+        row = np.floor((p[..., 1] - self.grid_origin[1]) / self.grid_res).astype(np.int64)
+        return row, col
+
+    def clear(self, radius: float) -> Bool:
+        """Cells whose centre is at least ``radius`` from every obstacle and in known free space.
+
+        A robot of circumscribed radius ``radius`` centred anywhere in such a cell's centre
+        touches nothing. Cached per radius.
+        """
+        key = round(float(radius), 4)
+        if key in self._clear_cache:
+            return self._clear_cache[key]
+        free = self.free.copy()
+        # Unknown / occupied cells inflated by the radius (exact disk dilation on the grid).
+        blocked = ~free
+        r_cells = math.ceil(radius / self.grid_res + 0.5)
+        inflated = blocked.copy()
+        h, w = blocked.shape
+        padded = np.pad(blocked, r_cells, constant_values=True)
+        for dy in range(-r_cells, r_cells + 1):
+            for dx in range(-r_cells, r_cells + 1):
+                # distance from this cell's centre to the nearest point of the offset cell
+                ddx = max(abs(dx) - 0.5, 0.0) * self.grid_res
+                ddy = max(abs(dy) - 0.5, 0.0) * self.grid_res
+                if (dx or dy) and math.hypot(ddx, ddy) < radius:
+                    inflated |= padded[
+                        r_cells + dy : r_cells + dy + h, r_cells + dx : r_cells + dx + w
+                    ]
+        clear = ~inflated
+        if self.polygons or len(self.circles):
+            centers = self.cell_centers().reshape(-1, 2)
+            idx = np.flatnonzero(clear.reshape(-1))
+            pts = centers[idx]
+            ok = np.ones(idx.size, dtype=bool)
+            if self.polygons:
+                edges = polygon_edges(self.polygons)
+                for start in range(0, idx.size, 4096):
+                    sl = slice(start, start + 4096)
+                    d = point_segment_distance(pts[sl], edges).min(axis=1)
+                    ok[sl] &= d >= radius
+                ok &= ~points_in_polygons(pts, self.polygons)
+            if len(self.circles):
+                c = self.circles
+                d = (
+                    np.hypot(pts[:, 0:1] - c[None, :, 0], pts[:, 1:2] - c[None, :, 1])
+                    - c[None, :, 2]
+                )
+                ok &= d.min(axis=1) >= radius
+            flat = clear.reshape(-1)
+            flat[idx[~ok]] = False
+            clear = flat.reshape(clear.shape)
+        self._clear_cache[key] = clear
+        return clear
+
+
+def polygon_layout(
+    name: str,
+    bounds: tuple[float, float, float, float],
+    polygons: list[F64],
+    circles: F64 | None = None,
+    grid_res: float = 0.05,
+) -> Layout:
+    """A layout of convex polygons and circles; the free grid covers ``bounds``."""
+    xmin, ymin, xmax, ymax = bounds
+    if not (xmax > xmin and ymax > ymin):
+        raise SimError(
+            f"layout {name!r}: bounds must have xmax > xmin and ymax > ymin, got {bounds}"
+        )
+    w = math.ceil((xmax - xmin) / grid_res)
+    h = math.ceil((ymax - ymin) / grid_res)
+    circ = (
+        np.zeros((0, 3))
+        if circles is None
+        else np.asarray(circles, dtype=np.float64).reshape(-1, 3)
+    )
+    polys = [ccw(np.asarray(p, dtype=np.float64)) for p in polygons]
+    layout = Layout(
+        name=name,
+        bounds=bounds,
+        polygons=polys,
+        circles=circ,
+        edges=polygon_edges(polys),
+        free=np.ones((h, w), dtype=bool),
+        grid_origin=(xmin, ymin),
+        grid_res=grid_res,
+    )
+    # free = not inside any obstacle
+    centers = layout.cell_centers().reshape(-1, 2)
+    inside = points_in_polygons(centers, polys)
+    if len(circ):
+        d = np.hypot(centers[:, 0:1] - circ[None, :, 0], centers[:, 1:2] - circ[None, :, 1])
+        inside |= (d < circ[None, :, 2]).any(axis=1)
+    layout.free = ~inside.reshape(h, w)
+    return layout
+
+
+def walls_around(bounds: tuple[float, float, float, float], thickness: float = 0.1) -> list[F64]:
+    """Four wall rectangles whose inner faces are exactly the edges of ``bounds``."""
+    xmin, ymin, xmax, ymax = bounds
+    t = thickness
+    w = xmax - xmin
+    h = ymax - ymin
+    cx = (xmin + xmax) / 2
+    cy = (ymin + ymax) / 2
+    return [
+        box(cx, ymin - t / 2, w + 2 * t, t),
+        box(cx, ymax + t / 2, w + 2 * t, t),
+        box(xmin - t / 2, cy, t, h + 2 * t),
+        box(xmax + t / 2, cy, t, h + 2 * t),
+    ]

@@ -1,0 +1,263 @@
+"""ROS map_server maps (YAML + PGM/PNG) as simulator worlds.
+
+Follows the map_server / Nav2 ``map_io`` conventions: the YAML gives ``image``,
+``resolution`` (m/pixel), ``origin`` [x, y, yaw] of the lower-left pixel, ``negate``,
+``occupied_thresh``, ``free_thresh`` and an optional ``mode`` (trinary, scale, raw). Each
+pixel becomes an occupancy value: 0 free, 100 occupied, 1..99 a probability (scale mode),
+−1 unknown. Only cells whose value is below ``free_thresh`` (in percent) are traversable;
+occupied, uncertain and unknown cells are all obstacles, for the LiDAR and for collisions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from mapless.sim.errors import SimError
+from mapless.sim.layout import Layout
+
+MODES = ("trinary", "scale", "raw")
+
+
+@dataclass(frozen=True)
+class OccupancyMap:
+    """A map_server map.
+
+    Attributes:
+        occupancy: int8 grid, rows from the bottom (row 0 = lowest y), values −1 (unknown),
+            0 (free) .. 100 (occupied).
+        resolution: metres per cell.
+        origin: world (x, y, yaw) of the lower-left corner of cell (0, 0).
+        free_thresh, occupied_thresh, negate, mode: as in the YAML.
+        source: the YAML path.
+    """
+
+    occupancy: npt.NDArray[np.int8]
+    resolution: float
+    origin: tuple[float, float, float]
+    free_thresh: float
+    occupied_thresh: float
+    negate: bool
+    mode: str
+    source: str = ""
+
+    @property
+    def traversable(self) -> npt.NDArray[np.bool_]:
+        """True where a robot may be: known free (value below free_thresh·100)."""
+        occ = self.occupancy.astype(np.int16)
+        return np.asarray((occ >= 0) & (occ < self.free_thresh * 100.0), dtype=bool)
+
+    @property
+    def size_m(self) -> tuple[float, float]:
+        h, w = self.occupancy.shape
+        return w * self.resolution, h * self.resolution
+
+
+def _parse_yaml(text: str, path: str) -> dict[str, Any]:
+    try:
+        import yaml  # PyYAML, if installed
+
+        data = yaml.safe_load(text)
+    except ImportError:
+        data = _tiny_yaml(text, path)
+    if not isinstance(data, dict):
+        raise SimError(f"map YAML {path!r} must be a mapping of keys to values")
+    return data
+
+
+def _tiny_yaml(text: str, path: str) -> dict[str, Any]:
+    """The flat `key: value` subset map YAMLs use (numbers, strings, [a, b, c] lists)."""
+    out: dict[str, Any] = {}
+    for lineno, raw in enumerate(text.splitlines(), 1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        if ":" not in line:
+            raise SimError(f"map YAML {path!r} line {lineno}: expected 'key: value', got {raw!r}")
+        key, value = (s.strip() for s in line.split(":", 1))
+        out[key] = _scalar(value)
+    return out
+
+
+def _scalar(value: str) -> Any:
+    if value.startswith("[") and value.endswith("]"):
+        return [_scalar(v.strip()) for v in value[1:-1].split(",") if v.strip()]
+    if len(value) >= 2 and value[0] == value[-1] and value[0] in "'\"":
+        return value[1:-1]
+    low = value.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    try:
+        return int(value)
+    except ValueError:
+        pass
+    try:
+        return float(value)
+    except ValueError:
+        return value
+
+
+def pixels_to_occupancy(
+    pixels: npt.NDArray[Any],
+    negate: bool,
+    occupied_thresh: float,
+    free_thresh: float,
+    mode: str,
+    alpha: npt.NDArray[Any] | None = None,
+) -> npt.NDArray[np.int8]:
+    """map_server's pixel → occupancy rule. ``pixels`` is greyscale 0..255, image row order."""
+    if mode not in MODES:
+        raise SimError(f"map mode must be one of {MODES}, got {mode!r}")
+    v = np.asarray(pixels, dtype=np.float64)
+    occ = np.full(v.shape, -1, dtype=np.int16)
+    if mode == "raw":
+        raw = v.astype(np.int16)
+        occ = np.where(raw <= 100, raw, -1).astype(np.int16)
+    else:
+        p = v / 255.0 if negate else (255.0 - v) / 255.0
+        occ[p > occupied_thresh] = 100
+        occ[p < free_thresh] = 0
+        if mode == "scale":
+            mid = (p >= free_thresh) & (p <= occupied_thresh)
+            scaled = 99.0 * (p - free_thresh) / max(occupied_thresh - free_thresh, 1e-9)
+            occ[mid] = np.clip(np.rint(scaled[mid]), 1, 99).astype(np.int16)
+            if alpha is not None:
+                occ[np.asarray(alpha) < 255] = -1
+    return occ.astype(np.int8)
+
+
+def load_map_yaml(path: str | Path) -> OccupancyMap:
+    """Read a map_server YAML and its image.
+
+    Raises:
+        SimError: missing file or field, unsupported mode, unreadable image.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise SimError(f"map YAML {str(p)!r} does not exist")
+    data = _parse_yaml(p.read_text(encoding="utf-8"), str(p))
+    for key in ("image", "resolution", "origin"):
+        if key not in data:
+            raise SimError(f"map YAML {str(p)!r} has no {key!r} field (map_server requires it)")
+    image = Path(str(data["image"]))
+    if not image.is_absolute():
+        image = p.parent / image
+    if not image.is_file():
+        raise SimError(f"map YAML {str(p)!r} names image {str(image)!r}, which does not exist")
+    origin = data["origin"]
+    if not (isinstance(origin, list) and len(origin) == 3):
+        raise SimError(f"map YAML {str(p)!r}: origin must be [x, y, yaw], got {origin!r}")
+    ox, oy, oyaw = (float(v) for v in origin)
+    if abs(oyaw) > 1e-9:
+        raise SimError(
+            f"map YAML {str(p)!r}: origin yaw {oyaw} is not supported (only axis-aligned maps)"
+        )
+    resolution = float(data["resolution"])
+    if not (resolution > 0 and math.isfinite(resolution)):
+        raise SimError(f"map YAML {str(p)!r}: resolution must be > 0, got {resolution!r}")
+    mode = str(data.get("mode", "trinary"))
+    negate = bool(int(data.get("negate", 0)))
+    occupied = float(data.get("occupied_thresh", 0.65))
+    free = float(data.get("free_thresh", 0.196))
+    if not (0 <= free < occupied <= 1):
+        raise SimError(
+            f"map YAML {str(p)!r}: need 0 <= free_thresh < occupied_thresh <= 1, got "
+            f"{free}, {occupied}"
+        )
+    try:
+        from PIL import Image
+
+        with Image.open(image) as img:
+            alpha = None
+            if img.mode in ("RGBA", "LA"):
+                alpha = np.asarray(img.getchannel("A"))
+            if img.mode in ("I;16", "I"):
+                arr = np.asarray(img, dtype=np.float64)
+                grey = arr * (255.0 / max(float(arr.max()), 1.0))
+            else:
+                grey = np.asarray(img.convert("RGB"), dtype=np.float64).mean(axis=2)
+    except OSError as exc:
+        raise SimError(f"map image {str(image)!r} cannot be read: {exc}") from None
+    if mode == "raw":
+        with Image.open(image) as img:
+            grey = np.asarray(img.convert("L"), dtype=np.float64)
+    occ = pixels_to_occupancy(np.rint(grey), negate, occupied, free, mode, alpha)
+    return OccupancyMap(
+        occupancy=np.ascontiguousarray(occ[::-1]),
+        resolution=resolution,
+        origin=(ox, oy, oyaw),
+        free_thresh=free,
+        occupied_thresh=occupied,
+        negate=negate,
+        mode=mode,
+        source=str(p),
+    )
+
+
+def _runs(mask: npt.NDArray[np.bool_]) -> list[tuple[int, int, int]]:
+    """(row, start, stop) of horizontal runs of True in a 2-D mask (stop exclusive)."""
+    h, w = mask.shape
+    padded = np.zeros((h, w + 2), dtype=np.int8)
+    padded[:, 1:-1] = mask
+    diff = np.diff(padded, axis=1)
+    rs, cs = np.nonzero(diff == 1)
+    _re, ce = np.nonzero(diff == -1)
+    return list(zip(rs.tolist(), cs.tolist(), ce.tolist(), strict=True)) if rs.size else []
+
+
+def grid_edges(
+    traversable: npt.NDArray[np.bool_], origin: tuple[float, float], res: float
+) -> npt.NDArray[np.float64]:
+    """One-sided boundary edges between free and blocked cells, merged into straight runs.
+
+    Outside the grid counts as blocked. Each edge has the free cell on its right.
+    """
+    free = traversable
+    h, w = free.shape
+    blocked = np.ones((h + 2, w + 2), dtype=bool)
+    blocked[1:-1, 1:-1] = ~free
+    f = ~blocked
+    ox, oy = origin
+    out: list[tuple[float, float, float, float]] = []
+    # free cell with blocked cell above: edge on the cell's top, free below -> direction +x
+    above = f[1:-1, 1:-1] & blocked[2:, 1:-1]
+    for r, c0, c1 in _runs(above):
+        y = oy + (r + 1) * res
+        out.append((ox + c0 * res, y, ox + c1 * res, y))
+    below = f[1:-1, 1:-1] & blocked[:-2, 1:-1]
+    for r, c0, c1 in _runs(below):
+        y = oy + r * res
+        out.append((ox + c1 * res, y, ox + c0 * res, y))
+    right = (f[1:-1, 1:-1] & blocked[1:-1, 2:]).T  # rows = columns
+    for c, r0, r1 in _runs(right):
+        x = ox + (c + 1) * res
+        out.append((x, oy + r1 * res, x, oy + r0 * res))
+    left = (f[1:-1, 1:-1] & blocked[1:-1, :-2]).T
+    for c, r0, r1 in _runs(left):
+        x = ox + c * res
+        out.append((x, oy + r0 * res, x, oy + r1 * res))
+    return np.asarray(out, dtype=np.float64).reshape(-1, 4)
+
+
+def map_layout(occ_map: OccupancyMap, name: str | None = None) -> Layout:
+    """A :class:`Layout` whose obstacles are all non-traversable cells of the map."""
+    free = occ_map.traversable
+    if not free.any():
+        raise SimError(f"map {occ_map.source!r} has no free cell (check negate and thresholds)")
+    ox, oy, _ = occ_map.origin
+    res = occ_map.resolution
+    h, w = free.shape
+    return Layout(
+        name=name or Path(occ_map.source).stem or "map",
+        bounds=(ox, oy, ox + w * res, oy + h * res),
+        edges=grid_edges(free, (ox, oy), res),
+        edges_are_collision=True,
+        free=free,
+        grid_origin=(ox, oy),
+        grid_res=res,
+    )

@@ -1,0 +1,177 @@
+"""Vectorized 2D raycasting for N worlds at once (numpy only).
+
+Geometry is a flat list of one-sided segments and circles, each tagged with the world (env)
+it belongs to. A segment a→b has its free side on its right (the outside of a
+counter-clockwise polygon), so a ray can only hit it from that side; back faces are skipped.
+
+Instead of testing every beam against every segment (N·B·S work), each front-facing segment
+and each circle is projected to the interval of beam indices it covers as seen from the
+sensor; only those (beam, primitive) pairs are intersected, and the closest hit per beam is
+kept with ``np.minimum.at``. The work is proportional to the number of beams times the
+number of surfaces each beam crosses (typically 1–3), not to the size of the world.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+
+TWO_PI = 2.0 * math.pi
+
+
+def _pairs(lo: I64, hi: I64, n_beams: int) -> tuple[I64, I64]:
+    """Expand inclusive beam-index intervals [lo, hi] (clipped) to (primitive, beam) pairs."""
+    lo = np.maximum(lo, 0)
+    hi = np.minimum(hi, n_beams - 1)
+    counts = np.maximum(hi - lo + 1, 0)
+    total = int(counts.sum())
+    prim = np.repeat(np.arange(lo.size, dtype=np.int64), counts)
+    starts = np.cumsum(counts) - counts
+    beam = np.repeat(lo - starts, counts) + np.arange(total, dtype=np.int64)
+    return prim, beam
+
+
+def _intervals(r_lo: F64, width: F64, inc: float) -> tuple[I64, I64, I64, I64]:
+    """Beam index intervals covering angles [r_lo, r_lo + width] with r_lo in [0, 2π)."""
+    lo1 = np.ceil(r_lo / inc - 1e-9).astype(np.int64)
+    hi1 = np.floor((r_lo + width) / inc + 1e-9).astype(np.int64)
+    lo2 = np.ceil((r_lo - TWO_PI) / inc - 1e-9).astype(np.int64)
+    hi2 = np.floor((r_lo + width - TWO_PI) / inc + 1e-9).astype(np.int64)
+    return lo1, hi1, lo2, hi2
+
+
+def cast_rays(
+    origins: F64,
+    base_angles: F64,
+    n_beams: int,
+    angle_increment: float,
+    seg_env: I64,
+    segments: F64,
+    circ_env: I64,
+    circles: F64,
+) -> F64:
+    """Distances from each world's sensor to the first surface along every beam.
+
+    Args:
+        origins: (N, 2) sensor positions in the world frame.
+        base_angles: (N,) world angle of beam 0 (robot yaw + mount yaw + angle_min).
+        n_beams: beams per scan; beam k points at base_angle + k·angle_increment.
+        angle_increment: > 0, radians.
+        seg_env: (M,) world index of each segment.
+        segments: (M, 4) ax, ay, bx, by; free side on the right of a→b.
+        circ_env: (C,) world index of each circle.
+        circles: (C, 3) cx, cy, radius.
+
+    Returns:
+        (N, n_beams) float64 distances, +inf where a beam hits nothing.
+    """
+    n = origins.shape[0]
+    out = np.full(n * n_beams, np.inf)
+    k = np.arange(n_beams, dtype=np.float64) * angle_increment
+    ck = np.cos(k)
+    sk = np.sin(k)
+    cb = np.cos(base_angles)
+    sb = np.sin(base_angles)
+
+    if seg_env.size:
+        ox = origins[seg_env, 0]
+        oy = origins[seg_env, 1]
+        c = cb[seg_env]
+        s = sb[seg_env]
+        ax0 = segments[:, 0] - ox
+        ay0 = segments[:, 1] - oy
+        bx0 = segments[:, 2] - ox
+        by0 = segments[:, 3] - oy
+        # into the frame of beam 0
+        ax = c * ax0 + s * ay0
+        ay = c * ay0 - s * ax0
+        bx = c * bx0 + s * by0
+        by = c * by0 - s * bx0
+        ex = bx - ax
+        ey = by - ay
+        num = ax * ey - ay * ex  # cross(A, e) < 0 when the sensor is on the free side
+        front = np.flatnonzero(num < 0.0)
+        if front.size:
+            ax, ay, bx, by, ex, ey, num = (v[front] for v in (ax, ay, bx, by, ex, ey, num))
+            th_a = np.arctan2(ay, ax)
+            th_b = np.arctan2(by, bx)
+            r_lo = np.mod(th_b, TWO_PI)
+            width = np.mod(th_a - th_b, TWO_PI)
+            lo1, hi1, lo2, hi2 = _intervals(r_lo, width, angle_increment)
+            prim, beam = _pairs(np.concatenate((lo1, lo2)), np.concatenate((hi1, hi2)), n_beams)
+            prim = prim % front.size
+            denom = ck[beam] * ey[prim] - sk[beam] * ex[prim]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = num[prim] / denom
+            t = np.where(t >= 0.0, t, np.inf)
+            flat = seg_env[front][prim] * n_beams + beam
+            np.minimum.at(out, flat, t)
+
+    if circ_env.size:
+        ox = origins[circ_env, 0]
+        oy = origins[circ_env, 1]
+        c = cb[circ_env]
+        s = sb[circ_env]
+        x0 = circles[:, 0] - ox
+        y0 = circles[:, 1] - oy
+        cx = c * x0 + s * y0
+        cy = c * y0 - s * x0
+        rad = circles[:, 2]
+        dist = np.hypot(cx, cy)
+        outside = np.flatnonzero(dist > rad)
+        if outside.size:
+            cx, cy, rad, dist = cx[outside], cy[outside], rad[outside], dist[outside]
+            half = np.arcsin(rad / dist)
+            r_lo = np.mod(np.arctan2(cy, cx) - half, TWO_PI)
+            lo1, hi1, lo2, hi2 = _intervals(r_lo, 2.0 * half, angle_increment)
+            prim, beam = _pairs(np.concatenate((lo1, lo2)), np.concatenate((hi1, hi2)), n_beams)
+            prim = prim % outside.size
+            pcx = cx[prim]
+            pcy = cy[prim]
+            proj = ck[beam] * pcx + sk[beam] * pcy
+            perp = ck[beam] * pcy - sk[beam] * pcx
+            r = rad[prim]
+            t = proj - np.sqrt(np.maximum(r * r - perp * perp, 0.0))
+            t = np.where(t >= 0.0, t, np.inf)
+            flat = circ_env[outside][prim] * n_beams + beam
+            np.minimum.at(out, flat, t)
+
+    return out.reshape(n, n_beams)
+
+
+def clearance(
+    points: F64,
+    point_env: I64,
+    seg_env: I64,
+    segments: F64,
+    circ_env: I64,
+    circles: F64,
+    n_envs: int,
+) -> F64:
+    """Distance from each world's point to the nearest surface, (N,); +inf if none.
+
+    Args:
+        points: (N, 2) one point per world.
+    """
+    del point_env
+    out = np.full(n_envs, np.inf)
+    if seg_env.size:
+        px = points[seg_env, 0]
+        py = points[seg_env, 1]
+        ax = segments[:, 0]
+        ay = segments[:, 1]
+        ex = segments[:, 2] - ax
+        ey = segments[:, 3] - ay
+        ll = ex * ex + ey * ey
+        u = np.clip(((px - ax) * ex + (py - ay) * ey) / np.maximum(ll, 1e-18), 0.0, 1.0)
+        d = np.hypot(px - (ax + u * ex), py - (ay + u * ey))
+        np.minimum.at(out, seg_env, d)
+    if circ_env.size:
+        d = np.hypot(points[circ_env, 0] - circles[:, 0], points[circ_env, 1] - circles[:, 1])
+        np.minimum.at(out, circ_env, d - circles[:, 2])
+    return out

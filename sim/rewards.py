@@ -1,0 +1,85 @@
+"""Rewards, selectable by name: ``shaped`` (default) and ``paper``.
+
+Both are computed from the same per-step quantities (:class:`RewardInputs`), batched.
+See docs/sim.md for the reasoning behind every term.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from mapless.sim.errors import SimError
+
+F64 = npt.NDArray[np.float64]
+Bool = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class RewardInputs:
+    """Per-env quantities of the step just taken (all shape (N,)).
+
+    Attributes:
+        prev_distance: goal distance before the step (m).
+        distance: goal distance after the step (m).
+        reached, collided, timed_out: how the step ended.
+        steps: steps taken in the episode, including this one.
+        max_steps: the time limit in steps.
+        min_range: closest sector distance after the step (m).
+        step_length: the largest possible progress per step (m): max speed × period.
+    """
+
+    prev_distance: F64
+    distance: F64
+    reached: Bool
+    collided: Bool
+    timed_out: Bool
+    steps: npt.NDArray[np.int64]
+    max_steps: int
+    min_range: F64
+    step_length: float
+
+
+def paper_reward(x: RewardInputs) -> F64:
+    """The paper's reward, reconstructed (constants from the paper, choices in docs/sim.md).
+
+    goal: +500 + 500·(1 − steps/max_steps); collision: −200 − 10·d; timeout: −400 − 10·d;
+    every other step: 10·(d_prev − d) (progress towards the goal, in metres × 10).
+    """
+    progress = 10.0 * (x.prev_distance - x.distance)
+    r = progress.copy()
+    bonus = 500.0 * (1.0 - x.steps / float(x.max_steps))
+    r = np.where(x.reached, 500.0 + bonus, r)
+    r = np.where(x.collided & ~x.reached, -200.0 - 10.0 * x.distance, r)
+    r = np.where(x.timed_out & ~x.reached & ~x.collided, -400.0 - 10.0 * x.distance, r)
+    return np.asarray(r, dtype=np.float64)
+
+
+def shaped_reward(x: RewardInputs) -> F64:
+    """Dense shaped reward on the scale of ±1 per step.
+
+    progress (d_prev − d)/step_length (±1 at full speed), −0.01 per step, −0.1·(1 −
+    min_range/0.3) when closer than 0.3 m to an obstacle, +10 at the goal, −10 on collision.
+    """
+    progress = (x.prev_distance - x.distance) / x.step_length
+    proximity = np.clip(1.0 - x.min_range / 0.3, 0.0, 1.0)
+    r = progress - 0.01 - 0.1 * proximity
+    r = np.where(x.reached, 10.0, r)
+    r = np.where(x.collided & ~x.reached, -10.0, r)
+    return np.asarray(r, dtype=np.float64)
+
+
+REWARDS: dict[str, Callable[[RewardInputs], F64]] = {
+    "shaped": shaped_reward,
+    "paper": paper_reward,
+}
+
+
+def get_reward(name: str) -> Callable[[RewardInputs], F64]:
+    """A reward function by name."""
+    if name not in REWARDS:
+        raise SimError(f"unknown reward {name!r}; available: {sorted(REWARDS)}")
+    return REWARDS[name]
