@@ -40,7 +40,9 @@ class RobotProfile:
         max_angular_radps: published limit on the body's yaw rate.
         max_wheel_speed_mps: rim speed of one wheel at a full command (action = ±1).
         max_wheel_accel_mps2: wheel acceleration limit (simulator, optional runtime limiter).
-        footprint_radius_m: radius of a circle that contains the robot's footprint.
+        footprint_radius_m: the robot's collision radius as navigation stacks use it (Nav2's
+            ``robot_radius``); the simulator's robot body is a circle of this radius. It need
+            not contain every corner of ``footprint`` (the Burger's rear corners stick out).
         footprint: polygon of the footprint in the base frame, metres, counter-clockwise or not.
     """
 
