@@ -163,8 +163,10 @@ def inspect_file(path: str | Path, contract: Contract | None = None) -> Inspecti
     )
     runtime = contract or Contract()
     info.runtime_contract = runtime.fingerprint
+    params: Any = None
     try:
-        params = op.parse_json_key(metadata, op.KEY_CONTRACT, str(p))
+        if op.KEY_CONTRACT in metadata:  # load under the file's own contract
+            params = op.parse_json_key(metadata, op.KEY_CONTRACT, str(p))
         own = Contract.from_dict(params) if isinstance(params, dict) else runtime
         policy = op.OnnxPolicy(p, contract=own)
     except MaplessError as exc:

@@ -19,6 +19,7 @@ import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -33,11 +34,14 @@ from mapless.runtime.contract import (
     build_states,
     compute_sectors,
 )
+from mapless.runtime.errors import MaplessError
 from mapless.runtime.version import REPO_ROOT
 
 logger = logging.getLogger(__name__)
 
 SOURCES = ("sim", "random", "bags")
+#: Simulator scenarios the ``sim`` source rolls out (states split evenly).
+SIM_SCENARIOS = ("paper", "procedural")
 LASERSCAN = "sensor_msgs/msg/LaserScan"
 
 
@@ -201,36 +205,69 @@ def bag_states(
 # --------------------------------------------------------------------------- (a) simulator
 
 
-def sim_states(contract: Contract, n: int, seed: int = 0, num_envs: int = 16) -> StateSource:
-    """``n`` observations of the simulator's vector env driven by uniform random actions.
-
-    Skipped (with the reason) when :mod:`mapless.sim` is not available.
-    """
+def _sim_factory() -> Any:
     try:
         from mapless.sim import make_vec_env
+
+        return make_vec_env
+    except ImportError:
+        pass
+    from mapless.sim.env import make_vec_env as factory
+
+    return factory
+
+
+def sim_states(
+    contract: Contract,
+    n: int,
+    seed: int = 0,
+    num_envs: int = 16,
+    scenarios: Sequence[str] = SIM_SCENARIOS,
+) -> StateSource:
+    """``n`` observations of the simulator's vector envs driven by uniform random actions.
+
+    The states are split evenly over ``scenarios`` (by default the paper's room and the
+    procedural layouts); every observation the envs return is kept, including the first
+    observations of auto-reset episodes. Skipped (with the reason) when :mod:`mapless.sim` is
+    not available or its contract differs from ``contract``.
+    """
+    try:
+        factory = _sim_factory()
     except ImportError as exc:
         return _skipped("sim", f"the simulator is not available ({exc})")
-    envs = make_vec_env(num_envs=num_envs, seed=seed, contract=contract)
-    try:
-        obs, _ = envs.reset(seed=seed)
-        rng = np.random.default_rng(seed)
-        chunks: list[npt.NDArray[np.float32]] = [np.asarray(obs, dtype=np.float32)]
-        total = chunks[0].shape[0]
-        steps = 0
-        while total < n:
-            actions = rng.uniform(-1.0, 1.0, size=(num_envs, ACTION_DIM)).astype(np.float32)
-            obs, *_ = envs.step(actions)
-            chunks.append(np.asarray(obs, dtype=np.float32))
-            total += chunks[-1].shape[0]
-            steps += 1
-    finally:
-        envs.close()
-    states = np.concatenate(chunks)[:n].reshape(-1, STATE_DIM)
-    return StateSource(
-        "sim",
-        np.ascontiguousarray(states, dtype=np.float32),
-        f"{num_envs} envs x {steps} random-action steps, seed {seed}",
-    )
+    rng = np.random.default_rng(seed)
+    chunks: list[npt.NDArray[np.float32]] = []
+    parts: list[str] = []
+    per = -(-n // len(scenarios))
+    for k, scenario in enumerate(scenarios):
+        try:
+            envs = factory(scenario=scenario, num_envs=num_envs, robot=contract.robot.name)
+        except MaplessError as exc:
+            return _skipped("sim", f"the simulator cannot run scenario {scenario!r}: {exc}")
+        try:
+            sim_contract = getattr(envs, "contract", None)
+            if sim_contract is not None and sim_contract.fingerprint != contract.fingerprint:
+                return _skipped(
+                    "sim",
+                    f"the simulator runs contract {sim_contract.fingerprint}, the policy "
+                    f"{contract.fingerprint}",
+                )
+            obs, _ = envs.reset(seed=seed + k)
+            got = [np.asarray(obs, dtype=np.float32).reshape(-1, STATE_DIM)]
+            total, steps = got[0].shape[0], 0
+            while total < per:
+                actions = rng.uniform(-1.0, 1.0, size=(num_envs, ACTION_DIM))
+                obs, *_ = envs.step(actions.astype(np.float32))
+                got.append(np.asarray(obs, dtype=np.float32).reshape(-1, STATE_DIM))
+                total += got[-1].shape[0]
+                steps += 1
+        finally:
+            envs.close()
+        chunks.append(np.concatenate(got)[:per])
+        parts.append(f"{scenario}: {num_envs} envs x {steps} steps")
+    states = np.ascontiguousarray(np.concatenate(chunks)[:n], dtype=np.float32)
+    detail = f"random actions ({'; '.join(parts)}), seed {seed}"
+    return StateSource("sim", states, detail)
 
 
 def collect_sources(
