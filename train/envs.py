@@ -37,7 +37,7 @@ def make_vec_env(
             log.debug("toy env ignores %s", sorted(env_kwargs))
         return SyncVectorEnv([lambda: PointGoalEnv(max_steps=max_steps) for _ in range(num_envs)])
     try:
-        from mapless.sim import make_vec_env as sim_make_vec_env
+        from mapless.sim.env import make_vec_env as sim_make_vec_env
     except ImportError as exc:
         raise TrainError(
             f"scenario {scenario!r} needs mapless.sim.make_vec_env, which is not available "
@@ -46,7 +46,9 @@ def make_vec_env(
     if map_yaml is not None:
         env_kwargs = {**env_kwargs, "map_yaml": str(map_yaml)}
         scenario = "map"
-    return sim_make_vec_env(scenario=scenario, num_envs=num_envs, seed=seed, **env_kwargs)
+    # The simulator is seeded through reset(seed=...) (env i gets seed + i); ``seed`` is
+    # applied by the callers' resets, not here.
+    return sim_make_vec_env(scenario=scenario, num_envs=num_envs, **env_kwargs)
 
 
 def heldout_env_kwargs(scenario: str) -> dict[str, Any]:
