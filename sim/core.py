@@ -67,6 +67,8 @@ CROP_EDGE_COUNT = 400
 #: Re-crop when the robot is this far from where the crop was made (m).
 RECROP_DISTANCE_M = 1.0
 BISECTION_ITERATIONS = 12
+#: Padding for unused geometry slots: degenerate segments / zero circles far away.
+FAR = 1.0e6
 # indices into the per-reset seed vector
 _S_LAYOUT, _S_STARTGOAL, _S_MOVING = 0, 1, 2
 _EPISODE_OPTIONS = (
@@ -85,6 +87,23 @@ def circumscribed_radius(robot: RobotProfile) -> float:
     for x, y in robot.footprint:
         r = max(r, math.hypot(x, y))
     return r
+
+
+def integrate_substeps(pose: F64, v: F64, w: F64, dt: F64) -> F64:
+    """Poses after each of K substeps, (K + 1, N, 3), from pose (N, 3), v, w (K, N), dt (N,).
+
+    Same arcs as :func:`integrate`, accumulated with cumulative sums.
+    """
+    dth = w * dt[None]
+    theta = pose[None, :, 2] + np.concatenate([np.zeros((1, pose.shape[0])), np.cumsum(dth, 0)])
+    mid = theta[:-1] + 0.5 * dth
+    chord = v * dt[None] * np.sinc(0.5 * dth / math.pi)
+    out = np.empty((v.shape[0] + 1, pose.shape[0], 3))
+    out[0] = pose
+    out[1:, :, 0] = pose[None, :, 0] + np.cumsum(chord * np.cos(mid), 0)
+    out[1:, :, 1] = pose[None, :, 1] + np.cumsum(chord * np.sin(mid), 0)
+    out[1:, :, 2] = np.mod(theta[1:] + math.pi, 2 * math.pi) - math.pi
+    return out
 
 
 def integrate(pose: F64, v: F64, w: F64, dt: F64) -> F64:
@@ -195,8 +214,11 @@ class BatchSim:
         self.mov_dir = np.ones((n, k))
         self.mov_len = np.ones((n, k))
         self.mov_pos = np.zeros((n, k, 2))
-        self._dirty = True
-        self._flat: dict[str, Any] = {}
+        self.seg_pad = np.full((n, 0, 4), FAR)
+        self.circ_pad = np.full((n, k, 3), FAR)
+        self.circ_pad[..., 2] = 0.0
+        self.n_static_circles = 0
+        self.has_big_layout = False
         self.max_clearance_radius = circumscribed_radius(
             self.robot.scaled(1.0 + r.profile_scale_max)
         )
@@ -297,7 +319,9 @@ class BatchSim:
             i, np.random.default_rng(int(seeds[_S_MOVING])), sampler, start_pose, goal_xy
         )
         self.trajectories[i] = [(float(start_pose[0]), float(start_pose[1]))]
-        self._dirty = True
+        self._set_geometry(i)
+        if layout.edges.shape[0] > CROP_EDGE_COUNT:
+            self.has_big_layout = True
 
     def _build_world(
         self,
@@ -408,43 +432,50 @@ class BatchSim:
 
     # ------------------------------------------------------------------ geometry
 
-    def _geometry(self) -> dict[str, Any]:
-        if self._dirty:
-            seg_env, segs, circ_env, circs = [], [], [], []
-            for i, w in enumerate(self.worlds):
-                if w is None:
-                    continue
-                seg_env.append(np.full(w.edges.shape[0], i, dtype=np.int64))
-                segs.append(w.edges)
-                c = w.layout.circles
-                circ_env.append(np.full(c.shape[0], i, dtype=np.int64))
-                circs.append(c)
-            n_static = sum(c.shape[0] for c in circs)
-            if self.n_moving:
-                circ_env.append(np.repeat(np.arange(self.n, dtype=np.int64), self.n_moving))
-                circs.append(np.zeros((self.n * self.n_moving, 3)))
-            self._flat = {
-                "seg_env": np.concatenate(seg_env) if seg_env else np.zeros(0, np.int64),
-                "segs": np.concatenate(segs) if segs else np.zeros((0, 4)),
-                "circ_env": np.concatenate(circ_env) if circ_env else np.zeros(0, np.int64),
-                "circs": np.concatenate(circs) if circs else np.zeros((0, 3)),
-                "n_static_circles": n_static,
-            }
-            self._dirty = False
+    def _set_geometry(self, i: int) -> None:
+        """Write env i's local edges and circles into the padded per-env geometry arrays."""
+        w = self.worlds[i]
+        assert w is not None
+        ne = w.edges.shape[0]
+        nc = w.layout.circles.shape[0]
+        if ne > self.seg_pad.shape[1]:
+            grown = np.full((self.n, ne, 4), FAR)
+            grown[:, : self.seg_pad.shape[1]] = self.seg_pad
+            self.seg_pad = grown
+        if nc > self.n_static_circles:
+            k = self.n_moving
+            grown = np.full((self.n, nc + k, 3), FAR)
+            grown[..., 2] = 0.0
+            grown[:, : self.n_static_circles] = self.circ_pad[:, : self.n_static_circles]
+            grown[:, nc:] = self.circ_pad[:, self.n_static_circles :]
+            self.circ_pad = grown
+            self.n_static_circles = nc
+        self.seg_pad[i] = FAR
+        self.seg_pad[i, :ne] = w.edges
+        self.circ_pad[i, : self.n_static_circles] = (FAR, FAR, 0.0)
+        self.circ_pad[i, :nc] = w.layout.circles
+
+    def _geometry(self, envs: I64 | None = None) -> tuple[I64, F64, I64, F64]:
+        """Flat (seg_env, segments, circ_env, circles) of the listed envs (indexed 0..len-1)."""
         if self.n_moving:
-            f = self._flat
-            m = f["circs"][f["n_static_circles"] :]
-            m[:, 0:2] = self.mov_pos.reshape(-1, 2)
-            m[:, 2] = self.config.moving_obstacle_radius_m
-        return self._flat
+            self.circ_pad[:, self.n_static_circles :, 0:2] = self.mov_pos
+            self.circ_pad[:, self.n_static_circles :, 2] = self.config.moving_obstacle_radius_m
+        segs = self.seg_pad if envs is None else self.seg_pad[envs]
+        circs = self.circ_pad if envs is None else self.circ_pad[envs]
+        m = segs.shape[0]
+        seg_env = np.repeat(np.arange(m, dtype=np.int64), segs.shape[1])
+        circ_env = np.repeat(np.arange(m, dtype=np.int64), circs.shape[1])
+        return seg_env, segs.reshape(-1, 4), circ_env, circs.reshape(-1, 3)
 
     def _maybe_recrop(self) -> None:
+        if not self.has_big_layout:
+            return
         for i, w in enumerate(self.worlds):
             if w is None or w.layout.edges.shape[0] <= CROP_EDGE_COUNT:
                 continue
             if float(np.hypot(*(self.pose[i, :2] - w.anchor))) > RECROP_DISTANCE_M:
                 self._fill_space(w, self.pose[i, :2])
-                self._dirty = True
+                self._set_geometry(i)
 
     # ------------------------------------------------------------------ sensing
 
@@ -452,9 +483,10 @@ class BatchSim:
         """Simulated LaserScan ranges of the listed envs (after sensor randomization)."""
         if envs is None:
             envs = np.arange(self.n)
-        g = self._geometry()
+        full = envs.size == self.n
+        seg_env, segs, circ_env, circs = self._geometry(None if full else envs)
         s = self.sensor
-        pose = self.pose
+        pose = self.pose[envs]
         c, sn = np.cos(pose[:, 2]), np.sin(pose[:, 2])
         origins = np.stack(
             [
@@ -463,33 +495,10 @@ class BatchSim:
             ],
             axis=1,
         )
-        base = pose[:, 2] + s.mount_yaw_rad + self.mount_error + s.angle_min_rad
-        if envs.size == self.n:
-            ranges = cast_rays(
-                origins,
-                base,
-                s.n_beams,
-                s.angle_increment_rad,
-                g["seg_env"],
-                g["segs"],
-                g["circ_env"],
-                g["circs"],
-            )
-        else:
-            remap = np.full(self.n, -1, dtype=np.int64)
-            remap[envs] = np.arange(envs.size)
-            sm = remap[g["seg_env"]] >= 0
-            cm = remap[g["circ_env"]] >= 0
-            ranges = cast_rays(
-                origins[envs],
-                base[envs],
-                s.n_beams,
-                s.angle_increment_rad,
-                remap[g["seg_env"][sm]],
-                g["segs"][sm],
-                remap[g["circ_env"][cm]],
-                g["circs"][cm],
-            )
+        base = pose[:, 2] + s.mount_yaw_rad + self.mount_error[envs] + s.angle_min_rad
+        ranges = cast_rays(
+            origins, base, s.n_beams, s.angle_increment_rad, seg_env, segs, circ_env, circs
+        )
         return self._sensor_model(ranges, envs)
 
     def _sensor_model(self, ranges: F64, envs: I64) -> npt.NDArray[np.float32]:
@@ -590,48 +599,48 @@ class BatchSim:
             slip = self.rand.slip_max * self.noise["slip"].take(all_envs)
         k_sub = self.config.substeps
         dts = dt / k_sub
-        poses = [self.pose.copy()]
-        odoms = [self.odom.copy()]
-        speeds: list[tuple[F64, F64, F64, F64]] = []
-        wheels = self.wheels
-        nominal_r = self.robot.wheel_radius_m
-        nominal_sep = self.robot.wheel_separation_m
-        sweep = np.zeros(n)
-        for _ in range(k_sub):
-            dv = np.clip(
-                target - wheels, -(self.true_accel * dts)[:, None], (self.true_accel * dts)[:, None]
-            )
-            wheels = wheels + dv
-            turning = wheels * noise_f
-            ground = turning * (1.0 - slip)
-            v = 0.5 * (ground[:, 0] + ground[:, 1])
-            w = (ground[:, 1] - ground[:, 0]) / self.true_sep
-            enc = turning * (nominal_r / self.true_radius)[:, None]
-            vo = 0.5 * (enc[:, 0] + enc[:, 1])
-            wo = (enc[:, 1] - enc[:, 0]) / nominal_sep
-            poses.append(integrate(poses[-1], v, w, dts))
-            odoms.append(integrate(odoms[-1], vo, wo, dts))
-            speeds.append((v, w, vo, wo))
-            sweep += (np.abs(v) + np.abs(w) * self.body_radius) * dts
+        # Wheel speeds at the end of each substep: with a constant target and an
+        # acceleration budget of accel·dts per substep, w_k = w0 + clip(target − w0, ±k·a·dts).
+        ks = np.arange(1, k_sub + 1, dtype=np.float64)[:, None, None]
+        budget = (self.true_accel * dts)[None, :, None] * ks
+        wheel_k = self.wheels[None] + np.clip(target[None] - self.wheels[None], -budget, budget)
+        turning = wheel_k * noise_f[None]
+        ground = turning * (1.0 - slip)[None]
+        enc = turning * (self.robot.wheel_radius_m / self.true_radius)[None, :, None]
+        # true motion and odometry integrated together: columns [0, n) true, [n, 2n) odom
+        v = np.concatenate(
+            [0.5 * (ground[..., 0] + ground[..., 1]), 0.5 * (enc[..., 0] + enc[..., 1])], axis=1
+        )
+        w = np.concatenate(
+            [
+                (ground[..., 1] - ground[..., 0]) / self.true_sep,
+                (enc[..., 1] - enc[..., 0]) / self.robot.wheel_separation_m,
+            ],
+            axis=1,
+        )
+        both = integrate_substeps(np.concatenate([self.pose, self.odom]), v, w, np.tile(dts, 2))
+        poses = both[:, :n]
+        odoms = both[:, n:]
+        speeds = np.stack([v[:, :n], w[:, :n], v[:, n:], w[:, n:]], axis=1)  # (K, 4, N)
+        sweep = ((np.abs(v[:, :n]) + np.abs(w[:, :n]) * self.body_radius) * dts).sum(axis=0)
+        wheels = wheel_k[-1]
         self.wheels = wheels
         mov_before = mov_after = None
         if self.n_moving:
             mov_before, mov_after = self._advance_moving(dt)
             sweep += self.config.moving_obstacle_speed_mps * dt
         # ---- collisions: numpy broad phase, pymunk narrow phase
-        g = self._geometry()  # moving obstacles at their new positions
-        geo_circs = g["circs"]
-        if self.n_moving:
+        seg_env, segs, circ_env, circs = self._geometry()  # obstacles at their new positions
+        if self.n_moving and mov_before is not None:
             # broad phase against the obstacles' positions at the start of the step
-            geo_circs = geo_circs.copy()
-            geo_circs[g["n_static_circles"] :, 0:2] = mov_before.reshape(-1, 2)
-        clear0 = clearance(
-            self.pose[:, :2], all_envs, g["seg_env"], g["segs"], g["circ_env"], geo_circs, n
-        )
+            circs = circs.reshape(n, -1, 3).copy()
+            circs[:, self.n_static_circles :, 0:2] = mov_before
+            circs = circs.reshape(-1, 3)
+        clear0 = clearance(self.pose[:, :2], all_envs, seg_env, segs, circ_env, circs, n)
         near = np.flatnonzero(clear0 <= self.body_radius + sweep + 1e-6)
         collided = np.zeros(n, dtype=bool)
-        final_pose = poses[-1]
-        final_odom = odoms[-1]
+        final_pose = poses[-1].copy()
+        final_odom = odoms[-1].copy()
         for i in near.tolist():
             hit = self._narrow_phase(i, poses, odoms, speeds, dts, mov_before, mov_after)
             if hit is not None:
@@ -686,9 +695,9 @@ class BatchSim:
     def _narrow_phase(
         self,
         i: int,
-        poses: list[F64],
-        odoms: list[F64],
-        speeds: list[tuple[F64, F64, F64, F64]],
+        poses: F64,
+        odoms: F64,
+        speeds: F64,
         dts: F64,
         mov_before: F64 | None,
         mov_after: F64 | None,

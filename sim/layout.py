@@ -170,6 +170,26 @@ class Layout:
         return clear
 
 
+def visible_edges(edges: F64, polys: list[F64], bounds: tuple[float, float, float, float]) -> F64:
+    """Drop edges no ray from free space can reach: their outside is inside another obstacle
+    or outside ``bounds`` (e.g. the outer faces of the room's walls)."""
+    if edges.shape[0] == 0:
+        return edges
+    ex = edges[:, 2] - edges[:, 0]
+    ey = edges[:, 3] - edges[:, 1]
+    ln = np.maximum(np.hypot(ex, ey), 1e-12)
+    nx, ny = ey / ln, -ex / ln  # outward normal (free side on the right)
+    hidden = np.ones(edges.shape[0], dtype=bool)
+    xmin, ymin, xmax, ymax = bounds
+    for u in (0.02, 0.5, 0.98):
+        px = edges[:, 0] + u * ex + 1e-4 * nx
+        py = edges[:, 1] + u * ey + 1e-4 * ny
+        pts = np.stack([px, py], axis=1)
+        out = (px < xmin) | (px > xmax) | (py < ymin) | (py > ymax)
+        hidden &= out | points_in_polygons(pts, polys)
+    return edges[~hidden]
+
+
 def polygon_layout(
     name: str,
     bounds: tuple[float, float, float, float],
@@ -196,7 +216,7 @@ def polygon_layout(
         bounds=bounds,
         polygons=polys,
         circles=circ,
-        edges=polygon_edges(polys),
+        edges=visible_edges(polygon_edges(polys), polys, bounds),
         free=np.ones((h, w), dtype=bool),
         grid_origin=(xmin, ymin),
         grid_res=grid_res,

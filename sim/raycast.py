@@ -36,13 +36,21 @@ def _pairs(lo: I64, hi: I64, n_beams: int) -> tuple[I64, I64]:
     return prim, beam
 
 
-def _intervals(r_lo: F64, width: F64, inc: float) -> tuple[I64, I64, I64, I64]:
-    """Beam index intervals covering angles [r_lo, r_lo + width] with r_lo in [0, 2π)."""
-    lo1 = np.ceil(r_lo / inc - 1e-9).astype(np.int64)
-    hi1 = np.floor((r_lo + width) / inc + 1e-9).astype(np.int64)
-    lo2 = np.ceil((r_lo - TWO_PI) / inc - 1e-9).astype(np.int64)
-    hi2 = np.floor((r_lo + width - TWO_PI) / inc + 1e-9).astype(np.int64)
-    return lo1, hi1, lo2, hi2
+def _intervals(r_lo: F64, width: F64, inc: float) -> tuple[I64, I64, I64]:
+    """Beam-index intervals (primitive index, lo, hi) covering angles [r_lo, r_lo + width].
+
+    ``r_lo`` is in [0, 2π); an interval that wraps past 2π gets a second piece at negative
+    angles (only those primitives pay for it). Returns concatenated lo, hi of all pieces and
+    the primitive index of each piece through the caller's ``% n`` convention.
+    """
+    lo = np.ceil(r_lo / inc - 1e-9).astype(np.int64)
+    hi = np.floor((r_lo + width) / inc + 1e-9).astype(np.int64)
+    wrap = np.flatnonzero(r_lo + width > TWO_PI - 1e-12)
+    if wrap.size:
+        lo2 = np.ceil((r_lo[wrap] - TWO_PI) / inc - 1e-9).astype(np.int64)
+        hi2 = np.floor((r_lo[wrap] + width[wrap] - TWO_PI) / inc + 1e-9).astype(np.int64)
+        return np.concatenate((lo, lo2)), np.concatenate((hi, hi2)), wrap
+    return lo, hi, wrap
 
 
 def cast_rays(
@@ -102,9 +110,10 @@ def cast_rays(
             th_b = np.arctan2(by, bx)
             r_lo = np.mod(th_b, TWO_PI)
             width = np.mod(th_a - th_b, TWO_PI)
-            lo1, hi1, lo2, hi2 = _intervals(r_lo, width, angle_increment)
-            prim, beam = _pairs(np.concatenate((lo1, lo2)), np.concatenate((hi1, hi2)), n_beams)
-            prim = prim % front.size
+            lo, hi, wrap = _intervals(r_lo, width, angle_increment)
+            prim, beam = _pairs(lo, hi, n_beams)
+            if wrap.size:
+                prim = np.concatenate((np.arange(front.size), wrap))[prim]
             denom = ck[beam] * ey[prim] - sk[beam] * ex[prim]
             with np.errstate(divide="ignore", invalid="ignore"):
                 t = num[prim] / denom
@@ -123,14 +132,15 @@ def cast_rays(
         cy = c * y0 - s * x0
         rad = circles[:, 2]
         dist = np.hypot(cx, cy)
-        outside = np.flatnonzero(dist > rad)
+        outside = np.flatnonzero((dist > rad) & (rad > 0.0))
         if outside.size:
             cx, cy, rad, dist = cx[outside], cy[outside], rad[outside], dist[outside]
             half = np.arcsin(rad / dist)
             r_lo = np.mod(np.arctan2(cy, cx) - half, TWO_PI)
-            lo1, hi1, lo2, hi2 = _intervals(r_lo, 2.0 * half, angle_increment)
-            prim, beam = _pairs(np.concatenate((lo1, lo2)), np.concatenate((hi1, hi2)), n_beams)
-            prim = prim % outside.size
+            lo, hi, wrap = _intervals(r_lo, 2.0 * half, angle_increment)
+            prim, beam = _pairs(lo, hi, n_beams)
+            if wrap.size:
+                prim = np.concatenate((np.arange(outside.size), wrap))[prim]
             pcx = cx[prim]
             pcy = cy[prim]
             proj = ck[beam] * pcx + sk[beam] * pcy

@@ -99,6 +99,7 @@ class RosEndpoint:
 
     Attributes:
         commands: (receive time, linear_x, angular_z) per /cmd_vel message, in arrival order.
+        command_frames: header.frame_id of each command (TwistStamped only).
         wheels: (receive time, [left, right] rad/s) per wheel message.
         statuses: (receive time, parsed JSON dict) per status message.
     """
@@ -140,6 +141,7 @@ class RosEndpoint:
         self.odom_pub = self.node.create_publisher(Odometry, t["odom"], reliable)
         self.goal_pub = self.node.create_publisher(PoseStamped, t["goal"], reliable)
         self.commands: list[tuple[float, float, float]] = []
+        self.command_frames: list[str] = []
         self.wheels: list[tuple[float, list[float]]] = []
         self.statuses: list[tuple[float, dict[str, Any]]] = []
         cmd_type = TwistStamped if cmd_vel_stamped else Twist
@@ -152,7 +154,10 @@ class RosEndpoint:
     # -- recording
 
     def _on_cmd(self, msg: Any) -> None:
-        twist = msg.twist if isinstance(msg, TwistStamped) else msg
+        twist = msg
+        if isinstance(msg, TwistStamped):
+            twist = msg.twist
+            self.command_frames.append(msg.header.frame_id)
         self.commands.append((time.monotonic(), float(twist.linear.x), float(twist.angular.z)))
 
     def _on_wheel(self, msg: Float64MultiArray) -> None:
@@ -227,13 +232,36 @@ class RosEndpoint:
             )
 
     def _handshake(self, timeout_s: float) -> bool:
+        return self.probe_until(lambda status: True, timeout_s) is not None
+
+    def probe_until(
+        self, predicate: Callable[[dict[str, Any]], bool], timeout_s: float
+    ) -> dict[str, Any] | None:
+        """Send probe scans (all NaN, stamp 0) every 50 ms until an answer satisfies
+        ``predicate``; return that status, or None after ``timeout_s``.
+
+        A probe is a scan fault for the node: it commands zero and keeps no state from it,
+        so probing is safe at any time (e.g. to learn that a published goal has arrived).
+        """
         probe = make_scan(np.full(360, np.nan), 0.0, 2 * math.pi / 360, 0.12, 3.5)
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
+            start = len(self.statuses)
             self.publish_scan(probe)
-            if self.spin_until(lambda: bool(self.scan_statuses()), 0.05):
-                return True
-        return False
+
+            def answered(start: int = start) -> bool:
+                return any(
+                    s["trigger"] == "scan" and s["scan_stamp"] == 0.0 and predicate(s)
+                    for _, s in self.statuses[start:]
+                )
+
+            if self.spin_until(answered, 0.05):
+                return next(
+                    s
+                    for _, s in reversed(self.statuses[start:])
+                    if s["trigger"] == "scan" and s["scan_stamp"] == 0.0 and predicate(s)
+                )
+        return None
 
     # -- publishing
 
@@ -272,24 +300,20 @@ class RosEndpoint:
     def wait_for_scan_answer(self, stamp_s: float, timeout_s: float = 2.0) -> dict[str, Any]:
         """Spin until the node's status for the scan stamped ``stamp_s`` arrives, and return it.
 
+        Stamps travel as integer nanoseconds, so they are compared to within 1 µs.
+
         Raises:
             SimError: no answer within ``timeout_s``.
         """
         start = len(self.statuses)
 
-        def answered() -> bool:
-            return any(
-                s["trigger"] == "scan" and s["scan_stamp"] == stamp_s
-                for _, s in self.statuses[start:]
-            )
+        def match(s: dict[str, Any]) -> bool:
+            stamp = s["scan_stamp"]
+            return s["trigger"] == "scan" and stamp is not None and abs(stamp - stamp_s) < 1e-6
 
-        if not self.spin_until(answered, timeout_s):
+        if not self.spin_until(lambda: any(match(s) for _, s in self.statuses[start:]), timeout_s):
             raise SimError(f"the node did not answer the scan stamped {stamp_s} in {timeout_s} s")
-        return next(
-            s
-            for _, s in self.statuses[start:]
-            if s["trigger"] == "scan" and s["scan_stamp"] == stamp_s
-        )
+        return next(s for _, s in self.statuses[start:] if match(s))
 
     def close(self) -> None:
         """Destroy the node and shut down this endpoint's ROS context."""
@@ -399,9 +423,27 @@ class NodeProcess:
         self.stop()
 
 
+OUTCOMES = {0: "running", 1: "goal", 2: "collision", 3: "timeout"}
+
+
 @dataclass
 class ClosedLoopResult:
-    """Outcome of :func:`run_closed_loop` (also available as a dict via :meth:`as_dict`)."""
+    """Outcome of :func:`run_closed_loop` (the dict of :meth:`as_dict` is what it returns).
+
+    Attributes:
+        outcome: "goal", "collision", "timeout" (the episode's step limit) or "wall_timeout".
+        steps: control steps taken.
+        final_distance_m: goal distance at the end.
+        start_distance_m: goal distance at the start.
+        sim_time_s: simulated time (steps × control period).
+        wall_time_s: wall time of the loop (after the node connected).
+        domain_id: the ROS domain used.
+        obs_max_abs_diff: largest difference between the state the node built from the ROS
+            messages and the simulator's own observation (0 when the two paths agree).
+        latency_ms: the node's scan-received → command-published latency (p50, p99, max).
+        inference_ms: the policy call's time inside the node (p50, p99, max).
+        stopped_with_zero: the last command on /cmd_vel, after the node was stopped, was zero.
+    """
 
     outcome: str
     steps: int
@@ -410,7 +452,11 @@ class ClosedLoopResult:
     sim_time_s: float
     wall_time_s: float
     domain_id: int
+    obs_max_abs_diff: float
     latency_ms: dict[str, float] = field(default_factory=dict)
+    inference_ms: dict[str, float] = field(default_factory=dict)
+    stopped_with_zero: bool = False
+    node_exit_code: int | None = None
     statuses: list[dict[str, Any]] = field(default_factory=list, repr=False)
 
     def as_dict(self) -> dict[str, Any]:
@@ -423,16 +469,171 @@ class ClosedLoopResult:
             "sim_time_s": self.sim_time_s,
             "wall_time_s": self.wall_time_s,
             "domain_id": self.domain_id,
+            "obs_max_abs_diff": self.obs_max_abs_diff,
             "latency_ms": self.latency_ms,
+            "inference_ms": self.inference_ms,
+            "stopped_with_zero": self.stopped_with_zero,
+            "node_exit_code": self.node_exit_code,
         }
+
+
+def _stats(values: Sequence[float]) -> dict[str, float]:
+    if not values:
+        return {}
+    a = np.asarray(values, dtype=np.float64)
+    return {
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+        "n": float(a.size),
+    }
+
+
+def closed_loop(
+    model_path: str | os.PathLike[str],
+    scenario: str = "easy",
+    seed: int = 0,
+    timeout_s: float = 60.0,
+    *,
+    domain_id: int | None = None,
+    realtime: bool = False,
+    node_params: Mapping[str, Any] | None = None,
+    **sim_config: Any,
+) -> ClosedLoopResult:
+    """Drive the simulated robot with ``mapless node`` over localhost DDS, to the goal.
+
+    The node runs as a subprocess (``mapless node --model MODEL``); this process runs the
+    simulator and a :class:`RosEndpoint`. Each control step publishes the simulator's odometry
+    and scan, waits for the node's wheel velocities for that scan, converts them back to the
+    simulator's action (wheel rim speed / max wheel speed) and steps the world. Ends at the
+    episode's end (goal, collision, step limit) or after ``timeout_s`` of wall time; then the
+    node is stopped with SIGTERM and must publish a zero command.
+
+    Args:
+        model_path: the ONNX policy.
+        scenario, seed, sim_config: passed to :func:`mapless.sim.make_env` and ``reset(seed)``.
+        timeout_s: wall-clock limit for the loop.
+        domain_id: ROS domain (default: random in 1..100).
+        realtime: pace the loop at the control period (default: as fast as the node answers).
+        node_params: extra ROS parameters for the node.
+
+    Raises:
+        SimError: the node failed to start or stopped answering.
+    """
+    from mapless.sim import make_env
+
+    env = make_env(scenario, **sim_config)
+    try:
+        obs, info = env.reset(seed=seed)
+        sim = env.sim
+        sensor = sim.sensor
+        robot = sim.robot
+        dt = float(sim.dt)
+        domain = random_domain_id() if domain_id is None else domain_id
+        params: dict[str, Any] = {
+            "robot_profile": str(env.config.robot),
+            "mount_yaw": float(sensor.mount_yaw_rad),
+            "goal_tolerance": float(env.config.goal_tolerance_m),
+            "scan_frame": "base_scan",
+            # the loop runs faster than real time: time-outs are in wall time
+            "scan_timeout": 2.0,
+            "odom_timeout": 2.0,
+        }
+        params.update(node_params or {})
+        goal = (float(sim.goal[0, 0]), float(sim.goal[0, 1]))
+        start_distance = float(info["goal_distance"])
+        with RosEndpoint(domain) as ep, NodeProcess(model_path, domain, params) as node:
+            ep.wait_for_node(process=node)
+            ep.publish_goal(*goal)
+            if ep.probe_until(lambda s: s["goal"] == list(goal), 10.0) is None:
+                raise SimError(f"the node did not take the goal {goal}\n{node.log_tail()}")
+            outcome, steps, diff = "wall_timeout", 0, 0.0
+            distance = start_distance
+            answers: list[dict[str, Any]] = []
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < timeout_s:
+                if realtime:
+                    time.sleep(max(0.0, t0 + steps * dt - time.monotonic()))
+                x, y, yaw = (float(v) for v in sim.odom[0])
+                ep.publish_odom(x, y, yaw)
+                ep.spin_for(0.001)  # let odometry go first: the node acts on the latest pose
+                stamp = 1.0 + steps * dt
+                ep.publish_scan(
+                    make_scan(
+                        sim.ranges[0],
+                        sensor.angle_min_rad,
+                        sensor.angle_increment_rad,
+                        sensor.range_min_m,
+                        sensor.range_max_m,
+                        frame_id="base_scan",
+                        stamp_s=stamp,
+                        scan_time=dt,
+                    )
+                )
+                status = ep.wait_for_scan_answer(stamp, timeout_s=5.0)
+                index = next(
+                    i for i, (_, s) in enumerate(ep.statuses) if s is status
+                )  # wheel messages are published 1:1 with statuses, in the same order
+                if not ep.spin_until(lambda index=index: len(ep.wheels) > index, 5.0):
+                    raise SimError(f"no wheel command for the scan stamped {stamp}")
+                wheels = np.asarray(ep.wheels[index][1], dtype=np.float64)
+                answers.append(status)
+                if status["obs"] is not None:
+                    diff = max(diff, float(np.max(np.abs(np.asarray(status["obs"]) - obs))))
+                action = wheels * robot.wheel_radius_m / robot.max_wheel_speed_mps
+                obs, _, terminated, truncated, info = env.step(action)
+                steps += 1
+                distance = float(info["goal_distance"])
+                if terminated or truncated:
+                    outcome = OUTCOMES.get(int(info["episode_outcome"]), "unknown")
+                    break
+            wall = time.monotonic() - t0
+            n_before = len(ep.commands)
+            code = node.stop(signal.SIGTERM)
+            ep.spin_until(lambda: len(ep.commands) > n_before, 2.0)
+            stopped = len(ep.commands) > n_before and ep.commands[-1][1:] == (0.0, 0.0)
+        latencies = [float(s["latency_ms"]) for s in answers if s["latency_ms"] is not None]
+        inference = [float(s["inference_ms"]) for s in answers if s["state"] == "running"]
+        return ClosedLoopResult(
+            outcome=outcome,
+            steps=steps,
+            final_distance_m=distance,
+            start_distance_m=start_distance,
+            sim_time_s=steps * dt,
+            wall_time_s=wall,
+            domain_id=domain,
+            obs_max_abs_diff=diff,
+            latency_ms=_stats(latencies),
+            inference_ms=_stats(inference),
+            stopped_with_zero=stopped,
+            node_exit_code=code,
+            statuses=answers,
+        )
+    finally:
+        env.close()
+
+
+def run_closed_loop(
+    model_path: str | os.PathLike[str],
+    scenario: str = "easy",
+    seed: int = 0,
+    timeout_s: float = 60.0,
+    **kwargs: Any,
+) -> dict[str, Any]:
+    """:func:`closed_loop` for ``make demo``: returns the summary dict (outcome, steps,
+    final_distance, start_distance, sim_time_s, wall_time_s, latency_ms, ...)."""
+    return closed_loop(model_path, scenario, seed, timeout_s, **kwargs).as_dict()
 
 
 __all__ = [
     "LOCALHOST_ENV",
+    "OUTCOMES",
     "ClosedLoopResult",
     "NodeProcess",
     "RosEndpoint",
+    "closed_loop",
     "make_scan",
     "node_command",
     "random_domain_id",
+    "run_closed_loop",
 ]

@@ -64,6 +64,20 @@ def line_of_sight(clear: Bool, layout: Layout, a: F64, b: F64) -> bool:
     return bool(clear[row, col].all())
 
 
+def line_of_sight_many(clear: Bool, layout: Layout, a: F64, b: F64) -> Bool:
+    """Vectorized :func:`line_of_sight` for segments a[k]→b[k], (K, 2) each."""
+    length = np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1])
+    n = max(2, math.ceil(float(length.max(initial=0.0)) / (layout.grid_res * 0.5)) + 1)
+    u = np.linspace(0.0, 1.0, n)[None, :, None]
+    pts = a[:, None, :] * (1 - u) + b[:, None, :] * u
+    row, col = layout.world_to_cell(pts)
+    h, w = clear.shape
+    inside = (row >= 0) & (col >= 0) & (row < h) & (col < w)
+    ok = np.zeros(row.shape, dtype=bool)
+    ok[inside] = clear[row[inside], col[inside]]
+    return np.asarray(ok.all(axis=1), dtype=bool)
+
+
 def coarsen(clear: Bool, factor: int) -> Bool:
     """Min-pool: a coarse cell is clear only if all its fine cells are."""
     if factor <= 1:
@@ -74,35 +88,40 @@ def coarsen(clear: Bool, factor: int) -> Bool:
     return np.asarray(c.all(axis=(1, 3)), dtype=bool)
 
 
-def wavefront(clear: Bool, start: tuple[int, int], max_cost: float) -> F64:
+def wavefront(
+    clear: Bool, start: tuple[int, int], max_cost: float, target: tuple[int, int] | None = None
+) -> F64:
     """8-connected shortest path lengths (in cells) from ``start`` over clear cells.
 
-    Cells farther than ``max_cost`` (or unreachable) are +inf.
+    Cells farther than ``max_cost`` (or unreachable) are +inf. With ``target``, stops as
+    soon as the target has a finite length (every finite value is the length of a real path).
     """
     h, w = clear.shape
     dist = np.full((h + 2, w + 2), np.inf)
     ok = np.zeros((h + 2, w + 2), dtype=bool)
     ok[1:-1, 1:-1] = clear
     r, c = start
-    if not ok[r + 1, c + 1]:
+    if not (0 <= r < h and 0 <= c < w) or not ok[r + 1, c + 1]:
         return dist[1:-1, 1:-1]
     dist[r + 1, c + 1] = 0.0
     inner = (slice(1, -1), slice(1, -1))
     steps = [
         (dy, dx, SQRT2 if dx and dy else 1.0) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dx or dy
     ]
-    okin = ok[inner]
+    blocked = ~ok[inner]
     for _ in range(int(max_cost) + 2):
         cur = dist[inner]
         best = cur.copy()
         for dy, dx, wgt in steps:
             shifted = dist[1 + dy : h + 1 + dy, 1 + dx : w + 1 + dx]
             np.minimum(best, shifted + wgt, out=best)
-        best[~okin] = np.inf
+        best[blocked] = np.inf
         best[best > max_cost] = np.inf
         if np.array_equal(best, cur):
             break
         dist[inner] = best
+        if target is not None and np.isfinite(best[target]):
+            break
     return dist[1:-1, 1:-1]
 
 
@@ -127,33 +146,63 @@ class StartGoalSampler:
     def _jitter(self, cell_xy: F64, rng: np.random.Generator) -> F64:
         # stay within the cell; the clearance margin covers half a cell diagonal
         half = 0.5 * self.layout.grid_res
-        return cell_xy + rng.uniform(-half, half, size=2)
+        return np.asarray(cell_xy + rng.uniform(-half, half, size=2), dtype=np.float64)
 
     def is_clear(self, xy: F64) -> bool:
+        """Whether a robot centred at xy (with the margin) is clear of every obstacle."""
         row, col = self.layout.world_to_cell(xy)
         h, w = self.clear.shape
         return bool(0 <= row < h and 0 <= col < w and self.clear[row, col])
 
-    def reachable(self, start: F64, goal: F64, geo: F64 | None = None) -> tuple[bool, F64 | None]:
-        """Whether goal is reachable within the path ratio; returns the wavefront it used."""
+    def path_bound_ok(self, start: F64, goal: F64) -> bool:
+        """True if a path of length <= max_path_ratio × |goal − start| exists (grid search)."""
         d = float(np.hypot(*(goal - start)))
         if line_of_sight(self.clear, self.layout, start, goal):
-            return True, geo
-        if geo is None:
-            geo = self.geodesic(start)
+            return True
+        budget = self.goals.max_path_ratio * d
+        # fast sufficient test: one intermediate waypoint with both legs in line of sight
+        via = self.centers[
+            np.hypot(self.centers[:, 0] - start[0], self.centers[:, 1] - start[1])
+            + np.hypot(self.centers[:, 0] - goal[0], self.centers[:, 1] - goal[1])
+            <= budget
+        ]
+        if via.shape[0]:
+            via = via[:: max(1, via.shape[0] // 48)]
+            k = via.shape[0]
+            legs = line_of_sight_many(
+                self.clear,
+                self.layout,
+                np.concatenate([np.repeat(start[None], k, 0), via]),
+                np.concatenate([via, np.repeat(goal[None], k, 0)]),
+            )
+            if (legs[:k] & legs[k:]).any():
+                return True
         res = self.layout.grid_res * self.factor
-        row, col = self.layout.world_to_cell(goal)
-        row, col = int(row) // self.factor, int(col) // self.factor
-        h, w = geo.shape
-        if not (0 <= row < h and 0 <= col < w):
-            return False, geo
-        return bool(geo[row, col] * res <= self.goals.max_path_ratio * d), geo
-
-    def geodesic(self, start: F64) -> F64:
-        row, col = self.layout.world_to_cell(start)
-        res = self.layout.grid_res * self.factor
-        max_cost = self.goals.max_path_ratio * self.goals.max_distance_m / res
-        return wavefront(self.coarse, (int(row) // self.factor, int(col) // self.factor), max_cost)
+        # the path lies inside the ellipse with foci start, goal and major axis = budget
+        a = budget / 2.0
+        b = math.sqrt(max(a * a - (d / 2.0) ** 2, 0.0))
+        phi = math.atan2(goal[1] - start[1], goal[0] - start[0])
+        hx = math.hypot(a * math.cos(phi), b * math.sin(phi)) + res
+        hy = math.hypot(a * math.sin(phi), b * math.cos(phi)) + res
+        center = 0.5 * (start + goal)
+        ox, oy = self.layout.grid_origin
+        h, w = self.coarse.shape
+        c0 = max(int((center[0] - hx - ox) // res), 0)
+        c1 = min(int((center[0] + hx - ox) // res) + 1, w)
+        r0 = max(int((center[1] - hy - oy) // res), 0)
+        r1 = min(int((center[1] + hy - oy) // res) + 1, h)
+        if c1 <= c0 or r1 <= r0:
+            return False
+        window = self.coarse[r0:r1, c0:c1]
+        sr = int((start[1] - oy) // res) - r0
+        sc = int((start[0] - ox) // res) - c0
+        gr = int((goal[1] - oy) // res) - r0
+        gc = int((goal[0] - ox) // res) - c0
+        if not (0 <= gr < window.shape[0] and 0 <= gc < window.shape[1]):
+            return False
+        # cell-to-cell lengths; one cell of slack for the offsets of start/goal in their cells
+        geo = wavefront(window, (sr, sc), budget / res + 1.0, target=(gr, gc))
+        return bool(geo[gr, gc] * res <= budget + res)
 
     def sample(
         self,
@@ -162,7 +211,7 @@ class StartGoalSampler:
         goal: tuple[float, float] | None = None,
         tries: int = 60,
     ) -> tuple[F64, F64]:
-        """A start pose (x, y, yaw) and a goal (x, y); fixed ones are checked, not drawn."""
+        """A start pose (x, y, yaw) and a goal (x, y); fixed ones are used as given."""
         g = self.goals
         for _ in range(tries):
             if start is None:
@@ -175,11 +224,9 @@ class StartGoalSampler:
                 return np.array([s_xy[0], s_xy[1], yaw]), np.array(goal[:2], dtype=np.float64)
             d = np.hypot(self.centers[:, 0] - s_xy[0], self.centers[:, 1] - s_xy[1])
             cand = np.flatnonzero((d >= g.min_distance_m + 0.05) & (d <= g.max_distance_m - 0.05))
-            geo: F64 | None = None
             for _ in range(12 if cand.size else 0):
                 gxy = self._jitter(self.centers[cand[rng.integers(cand.size)]], rng)
-                ok, geo = self.reachable(s_xy, gxy, geo)
-                if ok:
+                if self.path_bound_ok(s_xy, gxy):
                     return np.array([s_xy[0], s_xy[1], yaw]), gxy
             if start is not None and cand.size == 0:
                 break
