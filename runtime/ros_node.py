@@ -18,8 +18,9 @@ Status message (JSON object, one per published command):
     (human-readable), ``goal`` ([x, y] or null), ``goal_distance_m``, ``inference_ms``,
     ``latency_ms`` (scan received → command published, inside the node), ``scan_stamp``
     (the scan's header stamp in seconds, so a command can be matched to its scan),
-    ``scan_count``, ``linear_x``, ``angular_z``, ``wheel_radps`` ([left, right]),
-    ``rate_warning`` and ``contract`` (the fingerprint).
+    ``scan_count``, ``linear_x``, ``angular_z``, ``wheel_radps`` ([left, right]), ``obs``
+    (the 14 numbers the policy saw, or null), ``rate_warning`` and ``contract`` (the
+    fingerprint).
 """
 
 from __future__ import annotations
@@ -240,6 +241,7 @@ def status_json(
             "linear_x": float(command.linear_x),
             "angular_z": float(command.angular_z),
             "wheel_radps": wheels,
+            "obs": None if result.obs is None else [float(v) for v in result.obs],
             "rate_warning": rate_warning,
             "contract": contract.fingerprint,
         }
@@ -305,14 +307,16 @@ class MaplessNode(Node):  # type: ignore[misc]
         if math.isfinite(p["goal_x"]) and math.isfinite(p["goal_y"]):
             self.controller.set_goal(float(p["goal_x"]), float(p["goal_y"]))
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.create_subscription(
-            LaserScan, str(p["scan_topic"]), self._on_scan, qos_profile_sensor_data
-        )
+        # Odometry and goal subscriptions come first: when a scan and a pose are ready together
+        # the executor serves them in creation order, so the step uses the freshest pose.
         # Best effort matches both reliable and best-effort odometry publishers.
         self.create_subscription(
             Odometry, str(p["odom_topic"]), self._on_odom, qos_profile_sensor_data
         )
         self.create_subscription(PoseStamped, str(p["goal_topic"]), self._on_goal, reliable)
+        self.create_subscription(
+            LaserScan, str(p["scan_topic"]), self._on_scan, qos_profile_sensor_data
+        )
         self.create_timer(1.0 / float(p["watchdog_rate"]), self._on_watchdog)
         self._log.info(
             f"mapless node ready: policy {p['model_path'] or type(policy).__name__}, contract "

@@ -41,37 +41,39 @@ MAX_WHEEL_RADPS = ROBOT.max_wheel_speed_mps / ROBOT.wheel_radius_m
 LDS = {"angle_min": 0.0, "angle_increment": 2 * math.pi / 360, "range_min": 0.12, "range_max": 3.5}
 
 
-def write_test_policy(path: Path, contract: Contract | None = None, seed: int = 0) -> Path:
-    """A small random MLP (14→16→2, tanh) as an ONNX file with mapless metadata.
+def write_onnx_policy(
+    path: Path,
+    layers: list[tuple[np.ndarray, np.ndarray]],
+    contract: Contract | None = None,
+    architecture: str = "test-mlp",
+) -> Path:
+    """An ONNX policy obs → tanh(W·x + b) per layer → action, with mapless metadata.
 
-    Its outputs vary with every input, so a node that dropped or reordered a scan, or used a
-    stale pose, would give different commands than the offline Controller.
+    The metadata is what ``mapless export`` writes and :class:`OnnxPolicy` checks, so the node
+    loads it exactly like a shipped policy.
     """
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
     contract = contract or Contract()
-    rng = np.random.default_rng(seed)
-    w1 = rng.normal(0.0, 1.2, (14, 16)).astype(np.float32)
-    b1 = rng.normal(0.0, 0.3, 16).astype(np.float32)
-    w2 = rng.normal(0.0, 0.6, (16, 2)).astype(np.float32)
-    b2 = np.array([0.3, 0.2], dtype=np.float32)
+    nodes, inits, x = [], [], "obs"
+    for k, (w, b) in enumerate(layers):
+        out = "action" if k == len(layers) - 1 else f"h{k}"
+        nodes += [
+            helper.make_node("Gemm", [x, f"w{k}", f"b{k}"], [f"z{k}"]),
+            helper.make_node("Tanh", [f"z{k}"], [out]),
+        ]
+        inits += [
+            numpy_helper.from_array(np.asarray(w, np.float32), f"w{k}"),
+            numpy_helper.from_array(np.asarray(b, np.float32), f"b{k}"),
+        ]
+        x = out
     graph = helper.make_graph(
-        [
-            helper.make_node("Gemm", ["obs", "w1", "b1"], ["z1"]),
-            helper.make_node("Tanh", ["z1"], ["h1"]),
-            helper.make_node("Gemm", ["h1", "w2", "b2"], ["z2"]),
-            helper.make_node("Tanh", ["z2"], ["action"]),
-        ],
+        nodes,
         "test_policy",
         [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", 14])],
         [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["batch", 2])],
-        [
-            numpy_helper.from_array(w1, "w1"),
-            numpy_helper.from_array(b1, "b1"),
-            numpy_helper.from_array(w2, "w2"),
-            numpy_helper.from_array(b2, "b2"),
-        ],
+        inits,
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
@@ -86,11 +88,25 @@ def write_test_policy(path: Path, contract: Contract | None = None, seed: int = 
             op.KEY_CONTRACT: json.dumps(params),
             op.KEY_OBS_DIM: "14",
             op.KEY_ACTION_DIM: "2",
-            op.KEY_ARCHITECTURE: "test-mlp-14-16-2",
+            op.KEY_ARCHITECTURE: architecture,
         },
     )
     onnx.save(model, str(path))
     return path
+
+
+def write_test_policy(path: Path, contract: Contract | None = None, seed: int = 0) -> Path:
+    """A small random MLP (14→16→2, tanh).
+
+    Its outputs vary with every input, so a node that dropped or reordered a scan, or used a
+    stale pose, would give different commands than the offline Controller.
+    """
+    rng = np.random.default_rng(seed)
+    layers = [
+        (rng.normal(0.0, 1.2, (14, 16)), rng.normal(0.0, 0.3, 16)),
+        (rng.normal(0.0, 0.6, (16, 2)), np.array([0.3, 0.2])),
+    ]
+    return write_onnx_policy(path, layers, contract, "test-mlp-14-16-2")
 
 
 @pytest.fixture(scope="module")
@@ -328,10 +344,17 @@ def test_stale_odometry_stops_the_robot(
 
 
 @pytest.mark.timeout(60)
-def test_goal_from_goal_pose_topic_and_reaching_it_stops(
-    policy_path: Path, domain_id: int, endpoint: RosEndpoint
-) -> None:
-    node = start_node(policy_path, domain_id, endpoint, goal_tolerance=0.2)
+def test_goal_from_goal_pose_topic_and_reaching_it_stops(policy_path: Path, domain_id: int) -> None:
+    # This node publishes TwistStamped, as Jazzy's diff_drive_controller expects.
+    endpoint = RosEndpoint(domain_id, cmd_vel_stamped=True)
+    node = start_node(
+        policy_path,
+        domain_id,
+        endpoint,
+        goal_tolerance=0.2,
+        cmd_vel_stamped=True,
+        base_frame="base_footprint",
+    )
     try:
         stepper = Stepper(endpoint)
         waiting = stepper.until(lambda s: s["state"] == "no_goal")
@@ -360,8 +383,11 @@ def test_goal_from_goal_pose_topic_and_reaching_it_stops(
             assert_zero(again)
         assert_outputs_consistent(endpoint)
         assert endpoint.commands[-1][1:] == (0.0, 0.0)
+        assert set(endpoint.command_frames) == {"base_footprint"}
+        assert len(endpoint.command_frames) == len(endpoint.commands)
     finally:
         node.stop()
+        endpoint.close()
 
 
 # --------------------------------------------------------------------------- (d) bad messages
