@@ -381,6 +381,129 @@ def _header_stamp_s(msg: Any) -> float:
     return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
 
 
+# --------------------------------------------------------------------------- fast decoding
+#
+# rosbags decodes any message (~15 µs for a LaserScan or an Odometry here). Replay needs only a
+# few fields of four standard types, so these read them straight from the serialized bytes:
+# little-endian CDR (ROS 2) and ROS 1 serialization, fields at the offsets their definitions
+# fix. Anything unexpected (big-endian CDR, lengths that do not add up) returns None and the
+# caller falls back to rosbags. tests/test_replay_decode.py checks them field by field against
+# rosbags on every real recording.
+
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_SCAN_FIELDS = struct.Struct("<7f")
+_POSE = struct.Struct("<7d")
+_TWIST = struct.Struct("<6d")
+
+
+@dataclass(frozen=True)
+class DecodedScan:
+    """The LaserScan fields the contract reads, plus the header (a LaserScanLike)."""
+
+    angle_min: float
+    angle_max: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    ranges: npt.NDArray[np.float32]
+    frame_id: str
+    stamp_s: float
+
+
+def _string_end(buf: memoryview, pos: int, ros1: bool) -> tuple[str, int]:
+    """A serialized string at ``pos``: (text, position after it)."""
+    (n,) = _U32.unpack_from(buf, pos)
+    pos += 4
+    if n > len(buf) - pos:
+        raise struct.error("string runs past the end")
+    text = bytes(buf[pos : pos + (n if ros1 else max(n - 1, 0))]).decode("utf-8", "replace")
+    return text, pos + n
+
+
+def _header(buf: memoryview, ros1: bool) -> tuple[float, str, int]:
+    """std_msgs/Header at the start: (stamp seconds, frame_id, position after it)."""
+    pos = 4 if ros1 else 0  # ROS 1 headers start with a uint32 seq
+    sec, nsec = _STAMP.unpack_from(buf, pos)
+    frame, pos = _string_end(buf, pos + 8, ros1)
+    return sec + 1e-9 * nsec, frame, pos
+
+
+def _body(raw: bytes | memoryview, ros1: bool) -> memoryview | None:
+    """The serialized fields: all of a ROS 1 message, after the 4-byte CDR header for ROS 2
+    (alignment is relative to there); None for anything but little-endian plain CDR."""
+    buf = memoryview(raw)
+    if ros1:
+        return buf
+    if len(buf) < 4 or buf[0] != 0 or buf[1] != 1:
+        return None
+    return buf[4:]
+
+
+def _align(pos: int, size: int, ros1: bool) -> int:
+    return pos if ros1 else (pos + size - 1) & ~(size - 1)
+
+
+def decode_scan(raw: bytes | memoryview, ros1: bool) -> DecodedScan | None:
+    """A serialized sensor_msgs/LaserScan, or None when it is not in the expected layout."""
+    buf = _body(raw, ros1)
+    if buf is None:
+        return None
+    try:
+        stamp, frame, pos = _header(buf, ros1)
+        pos = _align(pos, 4, ros1)
+        a_min, a_max, a_inc, _, _, r_min, r_max = _SCAN_FIELDS.unpack_from(buf, pos)
+        pos += _SCAN_FIELDS.size
+        (count,) = _U32.unpack_from(buf, pos)
+        pos += 4
+        if 4 * count > len(buf) - pos:
+            return None
+        ranges = np.frombuffer(buf, dtype="<f4", count=count, offset=pos)
+        (n_int,) = _U32.unpack_from(buf, pos + 4 * count)
+        end = pos + 4 * count + 4 + 4 * n_int
+        if end > len(buf) or len(buf) - end > 3:  # CDR may pad the end to 4 bytes
+            return None
+    except struct.error:
+        return None
+    return DecodedScan(a_min, a_max, a_inc, r_min, r_max, ranges, frame, stamp)
+
+
+def decode_odom_pose(raw: bytes | memoryview, ros1: bool) -> tuple[float, float, float] | None:
+    """x, y, yaw of a serialized nav_msgs/Odometry, or None when not in the expected layout."""
+    buf = _body(raw, ros1)
+    if buf is None:
+        return None
+    try:
+        _, _, pos = _header(buf, ros1)
+        _, pos = _string_end(buf, _align(pos, 4, ros1), ros1)  # child_frame_id
+        pos = _align(pos, 8, ros1)
+        x, y, _, qx, qy, qz, qw = _POSE.unpack_from(buf, pos)
+        # Odometry = header, child frame, 7 + 36 doubles of pose, 6 + 36 of twist.
+        if len(buf) - (pos + 8 * (7 + 36 + 6 + 36)) not in (0, 1, 2, 3, 4, 5, 6, 7):
+            return None
+    except struct.error:
+        return None
+    return x, y, yaw_from_quaternion(qx, qy, qz, qw)
+
+
+def decode_twist(raw: bytes | memoryview, msgtype: str, ros1: bool) -> tuple[float, float] | None:
+    """linear.x, angular.z of a serialized Twist or TwistStamped, or None."""
+    buf = _body(raw, ros1)
+    if buf is None:
+        return None
+    try:
+        pos = 0
+        if msgtype == TWIST_STAMPED:
+            _, _, pos = _header(buf, ros1)
+            pos = _align(pos, 8, ros1)
+        values = _TWIST.unpack_from(buf, pos)
+        if len(buf) - (pos + _TWIST.size) not in (0, 1, 2, 3, 4, 5, 6, 7):
+            return None
+    except struct.error:
+        return None
+    return values[0], values[5]
+
+
 # --------------------------------------------------------------------------- step table
 
 
@@ -865,7 +988,7 @@ class _OutputBag:
         _, rosbag2, _ = _rosbags()
         self.store = _typestore()
         self.is_ros1 = not reader.is2
-        self.reader_store = reader.typestore
+        self.reader = reader
         self.writer = rosbag2.Writer(path, version=9, storage_plugin=rosbag2.StoragePlugin.MCAP)
         self.writer.open()
         add = self.writer.add_connection
@@ -883,9 +1006,10 @@ class _OutputBag:
         self._layout = types["std_msgs/msg/MultiArrayLayout"]
         self._string = types[STRING]
 
-    def copy(self, topic: str, msgtype: str, t_ns: int, raw: bytes | memoryview, msg: Any) -> None:
+    def copy(self, topic: str, msgtype: str, t_ns: int, raw: bytes | memoryview) -> None:
         """Write an original message; ROS 1 messages are re-serialized as ROS 2 CDR."""
         if self.is_ros1:
+            msg = self.reader.deserialize(raw, msgtype)
             data = self.store.serialize_cdr(_to_store(msg, self.store), msgtype)
         else:
             data = raw
@@ -1131,42 +1255,64 @@ def _replay_into(
         scan_name = topics.scan.name
         odom_name = topics.odom.name if topics.odom is not None else None
         deserialize = reader.deserialize
+        ros1 = not reader.is2
+        cmd_type = topics.cmd.msgtype if topics.cmd is not None else TWIST
+
+        def slow(conn: Any, raw: Any) -> Any:
+            try:
+                return deserialize(raw, conn.msgtype)
+            except Exception as exc:  # one damaged message: skip it, count it, go on
+                undecodable[conn.topic] = undecodable.get(conn.topic, 0) + 1
+                logger.debug("cannot decode a %s on %s: %s", conn.msgtype, conn.topic, exc)
+                return None
+
         for conn, t_ns, raw in reader.messages(connections=conns):
             topic = conn.topic
-            try:
-                msg = deserialize(raw, conn.msgtype)
-            except Exception as exc:  # one damaged message: skip it, count it, go on
-                undecodable[topic] = undecodable.get(topic, 0) + 1
-                logger.debug("cannot decode a %s message on %s: %s", conn.msgtype, topic, exc)
-                continue
             t_s = t_ns * 1e-9
             if topic == scan_name:
+                scan: Any = decode_scan(raw, ros1)
+                if scan is None:
+                    scan = slow(conn, raw)
+                    if scan is None:
+                        continue
+                    stamp_s = _header_stamp_s(scan)
+                else:
+                    stamp_s = scan.stamp_s
                 if not have_odom:
                     controller.update_odom(0.0, 0.0, 0.0, t_s)
                     pose = (0.0, 0.0, 0.0)
-                result = controller.on_scan(msg, t_s)
-                ranges = getattr(msg, "ranges", ())
+                result = controller.on_scan(scan, t_s)
                 table.append(
                     t_ns,
-                    _header_stamp_s(msg),
-                    int(np.size(ranges)),
+                    stamp_s,
+                    int(np.size(getattr(scan, "ranges", ()))),
                     result,
                     controller.pose if have_odom else pose,
                     None,
                 )
                 if out_bag is not None:
-                    out_bag.copy(topic, conn.msgtype, t_ns, raw, msg)
+                    out_bag.copy(topic, conn.msgtype, t_ns, raw)
                     out_bag.command(t_ns, result)
             elif topic == odom_name:
-                x, y, yaw = odom_pose(msg)
-                controller.update_odom(x, y, yaw, t_s)
+                odom = decode_odom_pose(raw, ros1)
+                if odom is None:
+                    msg = slow(conn, raw)
+                    if msg is None:
+                        continue
+                    odom = odom_pose(msg)
+                controller.update_odom(*odom, t_s)
                 odom_count += 1
                 if out_bag is not None:
-                    out_bag.copy(topic, conn.msgtype, t_ns, raw, msg)
+                    out_bag.copy(topic, conn.msgtype, t_ns, raw)
             else:
-                assert topics.cmd is not None
+                cmd = decode_twist(raw, cmd_type, ros1)
+                if cmd is None:
+                    msg = slow(conn, raw)
+                    if msg is None:
+                        continue
+                    cmd = twist_of(msg, cmd_type)
                 cmd_ns.append(t_ns)
-                cmd_values.append(twist_of(msg, topics.cmd.msgtype))
+                cmd_values.append(cmd)
         if out_bag is not None:
             out_bag.close()
     for topic, count in undecodable.items():

@@ -209,6 +209,23 @@ def strip_definitions(bag: Path) -> None:
     con.close()
 
 
+def _rebuild(msg: Any, store: Any) -> Any:
+    """A message rebuilt with another store's classes (ROS 1 Header gets seq = 0)."""
+    import dataclasses
+
+    msgtype = getattr(msg, "__msgtype__", None)
+    if msgtype is None:
+        return [_rebuild(m, store) for m in msg] if isinstance(msg, list) else msg
+    cls = store.types[msgtype]
+    return cls(
+        **{
+            f.name: _rebuild(getattr(msg, f.name), store) if hasattr(msg, f.name) else 0
+            for f in dataclasses.fields(cls)
+            if f.name != "__msgtype__"
+        }
+    )
+
+
 def write_ros1_bag(path: Path, messages: Iterable[Message]) -> Path:
     """Write a ROS 1 bag with the rosbags writer (ROS 1 Noetic types)."""
     from rosbags.rosbag1 import Writer
@@ -221,7 +238,9 @@ def write_ros1_bag(path: Path, messages: Iterable[Message]) -> Path:
         for m in msgs:
             if m.topic not in conns:
                 conns[m.topic] = writer.add_connection(m.topic, m.msgtype, typestore=store1)
-            writer.write(conns[m.topic], m.t_ns, store1.serialize_ros1(m.msg, m.msgtype))
+            writer.write(
+                conns[m.topic], m.t_ns, store1.serialize_ros1(_rebuild(m.msg, store1), m.msgtype)
+            )
     return path
 
 

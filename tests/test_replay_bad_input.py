@@ -1,0 +1,315 @@
+"""Bad input to `mapless replay`: each case gives a clear message, never a traceback, and a
+failed replay never leaves an output folder that looks complete. Bags are written here with
+the rosbags writer."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from replay_support import (
+    GoalSeekingStub,
+    Message,
+    laser_scan,
+    odometry,
+    read_steps,
+    simple_bag_messages,
+    strip_definitions,
+    twist,
+    typestore,
+    write_ros1_bag,
+    write_ros2_bag,
+    write_tiny_policy,
+)
+
+from mapless.runtime.cli import main
+from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.replay import ReplayOptions, replay_bag, replay_bags
+
+FAST = ReplayOptions(plots=False, write_bag=False)
+
+
+@pytest.fixture(scope="module")
+def store():  # type: ignore[no-untyped-def]
+    return typestore()
+
+
+@pytest.fixture(scope="module")
+def good_bag(tmp_path_factory: pytest.TempPathFactory, store) -> Path:  # type: ignore[no-untyped-def]
+    return write_ros2_bag(
+        tmp_path_factory.mktemp("bags") / "good", simple_bag_messages(store, n_scans=30)
+    )
+
+
+def replay_error(bag: Path, out: Path, options: ReplayOptions = FAST) -> str:
+    with pytest.raises(MaplessRuntimeError) as info:
+        replay_bag(bag, GoalSeekingStub(), out, options)
+    assert not out.exists() or not any(out.iterdir()), "failed replay left output behind"
+    leftovers = [p.name for p in out.parent.iterdir() if ".partial-" in p.name]
+    assert not leftovers, leftovers
+    return str(info.value)
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    message = replay_error(tmp_path / "nope.bag", tmp_path / "out")
+    assert "does not exist" in message and "nope.bag" in message
+
+
+def test_folder_that_is_not_a_bag(tmp_path: Path) -> None:
+    (tmp_path / "stuff").mkdir()
+    (tmp_path / "stuff" / "notes.txt").write_text("hi")
+    message = replay_error(tmp_path / "stuff", tmp_path / "out")
+    assert "not a ROS 2 bag" in message and "metadata.yaml" in message and "notes.txt" in message
+
+
+def test_storage_file_resolves_to_its_bag_folder(good_bag: Path, tmp_path: Path) -> None:
+    db3 = next(good_bag.glob("*.db3"))
+    summary = replay_bag(db3, GoalSeekingStub(), tmp_path / "out", FAST)
+    assert summary["bag"]["path"] == str(good_bag) and summary["n_scans"] == 30
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.1])
+def test_truncated_sqlite3(good_bag: Path, tmp_path: Path, keep: float) -> None:
+    bag = tmp_path / "truncated"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_bytes((good_bag / "metadata.yaml").read_bytes())
+    db3 = next(good_bag.glob("*.db3"))
+    data = db3.read_bytes()
+    (bag / db3.name).write_bytes(data[: int(len(data) * keep)])
+    message = replay_error(bag, tmp_path / "out")
+    assert "corrupt or truncated" in message and str(bag) in message
+
+
+def test_truncated_mcap(store, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    good = write_ros2_bag(tmp_path / "good_mcap", simple_bag_messages(store), storage="mcap")
+    bag = tmp_path / "truncated_mcap"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_bytes((good / "metadata.yaml").read_bytes())
+    mcap = next(good.glob("*.mcap"))
+    data = mcap.read_bytes()
+    (bag / mcap.name).write_bytes(data[: len(data) // 2])
+    message = replay_error(bag, tmp_path / "out")
+    assert "corrupt or truncated" in message
+
+
+def test_truncated_and_garbage_ros1(store, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    good = write_ros1_bag(tmp_path / "good.bag", simple_bag_messages(store, n_scans=10))
+    truncated = tmp_path / "truncated.bag"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    assert "corrupt or truncated" in replay_error(truncated, tmp_path / "out1")
+    garbage = tmp_path / "garbage.bag"
+    garbage.write_bytes(b"this is not a bag\n" * 100)
+    assert "corrupt or truncated" in replay_error(garbage, tmp_path / "out2")
+
+
+def test_no_laserscan_topic_lists_topics(store, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    messages = [
+        Message("/odom", "nav_msgs/msg/Odometry", 10**9 + k, odometry(store, 10**9, 0, 0, 0))
+        for k in range(3)
+    ] + [Message("/cmd_vel", "geometry_msgs/msg/Twist", 2 * 10**9, twist(store, 0.1, 0.0))]
+    bag = write_ros2_bag(tmp_path / "no_scan", messages)
+    message = replay_error(bag, tmp_path / "out")
+    assert "no sensor_msgs/LaserScan topic" in message
+    assert "/odom (nav_msgs/msg/Odometry, 3 msgs)" in message
+    assert "/cmd_vel (geometry_msgs/msg/Twist, 1 msgs)" in message
+
+
+def test_explicit_topic_missing_or_wrong_type(good_bag: Path, tmp_path: Path) -> None:
+    message = replay_error(good_bag, tmp_path / "a", ReplayOptions(scan_topic="/laser"))
+    assert "'/laser' is not in bag" in message and "/scan (sensor_msgs/msg/LaserScan" in message
+    message = replay_error(good_bag, tmp_path / "b", ReplayOptions(scan_topic="/odom"))
+    assert "'/odom'" in message and "expected a LaserScan" in message
+
+
+def test_unknown_types_are_skipped_with_a_warning(tmp_path: Path) -> None:
+    from rosbags.typesys import get_types_from_msg
+
+    store = typestore()
+    store.register(get_types_from_msg("int32 level\nfloat64 volts\n", "my_robot/msg/Battery"))
+    battery = store.types["my_robot/msg/Battery"]
+    messages = simple_bag_messages(store, n_scans=10) + [
+        Message("/battery", "my_robot/msg/Battery", 10**18 + k, battery(level=k, volts=12.0))
+        for k in range(4)
+    ]
+    bag = write_ros2_bag(tmp_path / "custom", messages, store=store)
+    strip_definitions(bag)  # like the Neato bag: no definitions, so my_robot/... is unknown
+    summary = replay_bag(bag, GoalSeekingStub(), tmp_path / "out", FAST)
+    assert summary["n_scans"] == 10
+    assert summary["bag"]["skipped_unknown_types"] == ["/battery (my_robot/msg/Battery)"]
+    assert any("/battery (my_robot/msg/Battery)" in w for w in summary["warnings"])
+
+
+def test_empty_bags(store, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    nothing = write_ros2_bag(tmp_path / "nothing", [])
+    assert "is empty" in replay_error(nothing, tmp_path / "out1")
+    no_scans = write_ros2_bag(
+        tmp_path / "no_scans",
+        [Message("/odom", "nav_msgs/msg/Odometry", 10**9, odometry(store, 10**9, 0, 0, 0))],
+        topics=[("/scan", "sensor_msgs/msg/LaserScan")],
+    )
+    message = replay_error(no_scans, tmp_path / "out2")
+    assert "is empty" in message and "'/scan' has no messages" in message
+
+
+def test_damaged_messages_are_skipped_and_counted(store, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    from rosbags.rosbag2 import Writer
+
+    bag = tmp_path / "damaged"
+    with Writer(bag, version=9) as writer:
+        conn = writer.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=store)
+        for k in range(6):
+            msg = laser_scan(store, 10**18 + k * 2 * 10**8, np.full(360, 1.5))
+            data = bytes(store.serialize_cdr(msg, "sensor_msgs/msg/LaserScan"))
+            writer.write(conn, 10**18 + k * 2 * 10**8, data[:30] if k in (2, 4) else data)
+    summary = replay_bag(bag, GoalSeekingStub(), tmp_path / "out", FAST)
+    assert summary["n_scans"] == 4
+    assert any("skipped 2 message(s) on /scan" in w for w in summary["warnings"])
+    only_damaged = tmp_path / "only_damaged"
+    with Writer(only_damaged, version=9) as writer:
+        conn = writer.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=store)
+        writer.write(conn, 10**18, b"\x00\x01\x00\x00garbage")
+    assert "could be decoded" in replay_error(only_damaged, tmp_path / "out2")
+
+
+def test_odd_scans_become_faults_not_errors(store, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """Scans a driver may send: 'no return' as 0.0 everywhere, a field of view that misses
+    the frontal sectors, no beams at all. The controller stops on each and says why."""
+    t0 = 10**18
+    scans = [
+        laser_scan(store, t0, np.zeros(360)),  # 0.0 = no return on every beam
+        laser_scan(
+            store,
+            t0 + 2 * 10**8,
+            np.full(90, 1.0),
+            angle_min=-0.4,
+            angle_increment=math.radians(0.5),
+        ),  # only ±22° covered
+        laser_scan(store, t0 + 4 * 10**8, np.zeros(0)),  # no beams
+        laser_scan(store, t0 + 6 * 10**8, np.full(360, np.nan)),
+        laser_scan(store, t0 + 8 * 10**8, np.full(360, 2.0)),  # a good one
+    ]
+    messages = [
+        Message("/scan", "sensor_msgs/msg/LaserScan", t0 + k * 2 * 10**8 + 1, s)
+        for k, s in enumerate(scans)
+    ] + [
+        Message("/odom", "nav_msgs/msg/Odometry", t0 + k * 10**8, odometry(store, t0, 0, 0, 0))
+        for k in range(10)
+    ]
+    bag = write_ros2_bag(tmp_path / "odd", messages)
+    summary = replay_bag(bag, GoalSeekingStub(), tmp_path / "out", ReplayOptions(goal=(3.0, 0)))
+    assert summary["faults"] == {"no_valid_frontal_beam": 2, "scan_geometry": 1, "scan_invalid": 1}
+    assert summary["n_policy_steps"] == 1
+    steps = read_steps(tmp_path / "out" / "steps.csv")
+    assert steps["fault"] == [
+        "no_valid_frontal_beam",
+        "scan_geometry",
+        "scan_invalid",
+        "no_valid_frontal_beam",
+        "",
+    ]
+    assert steps["sector_0"][2] == "nan" and steps["n_beams"][2] == "0"
+    assert "no beam falls in" in summary["first_fault_detail"] or summary["first_fault_detail"]
+
+
+def test_goal_from_end_without_odometry(store, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    bag = write_ros2_bag(tmp_path / "no_odom", simple_bag_messages(store, odom=False, cmd=None))
+    message = replay_error(bag, tmp_path / "out", ReplayOptions(goal_from_end=True))
+    assert "--goal-from-end needs odometry" in message and "/scan" in message
+
+
+def test_existing_output_is_not_clobbered(good_bag: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "precious.txt").write_text("keep me")
+    with pytest.raises(MaplessRuntimeError, match="exists and is not empty"):
+        replay_bag(good_bag, GoalSeekingStub(), out, FAST)
+    assert (out / "precious.txt").read_text() == "keep me"
+    replay_bag(good_bag, GoalSeekingStub(), out, ReplayOptions(plots=False, overwrite=True))
+    assert not (out / "precious.txt").exists() and (out / "summary.json").exists()
+
+
+def test_interrupted_replay_leaves_no_complete_looking_output(
+    good_bag: Path, tmp_path: Path
+) -> None:
+    class Interrupting:
+        calls = 0
+
+        def act(self, state: np.ndarray) -> np.ndarray:
+            self.calls += 1
+            if self.calls == 5:
+                raise KeyboardInterrupt
+            return np.zeros(2, dtype=np.float32)
+
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        replay_bag(good_bag, Interrupting(), out)
+    assert not out.exists()
+    assert not list(tmp_path.iterdir())
+
+
+def test_cli_prints_one_line_errors(
+    good_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    model = write_tiny_policy(tmp_path / "tiny.onnx")
+    code = main(
+        ["replay", str(tmp_path / "missing"), "--model", str(model), "--out", str(tmp_path / "out")]
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert err.startswith("mapless replay: error: bag") and "does not exist" in err
+    bad_model = tmp_path / "bad.onnx"
+    bad_model.write_bytes(b"not onnx")
+    code = main(["replay", str(good_bag), "--model", str(bad_model), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err and "bad.onnx" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_replays_several_bags(
+    good_bag: Path,
+    store,
+    tmp_path: Path,  # type: ignore[no-untyped-def]
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    model = write_tiny_policy(tmp_path / "tiny.onnx")
+    ros1 = write_ros1_bag(
+        tmp_path / "ros1.bag", simple_bag_messages(store, n_scans=12, cmd="twist")
+    )
+    stamped = write_ros2_bag(
+        tmp_path / "stamped", simple_bag_messages(store, cmd="stamped"), storage="mcap"
+    )
+    out = tmp_path / "out"
+    code = main(
+        [
+            "replay",
+            str(good_bag),
+            str(ros1),
+            str(stamped),
+            "--model",
+            str(model),
+            "--out",
+            str(out),
+            "--goal",
+            "1.0",
+            "0.2",
+        ]
+    )
+    printed = capsys.readouterr().out
+    assert code == 0
+    index = json.loads((out / "index.json").read_text())
+    assert [Path(b["out_dir"]).name for b in index["bags"]] == ["good", "ros1", "stamped"]
+    for summary in index["bags"]:
+        assert (Path(summary["out_dir"]) / "replay_bag" / "metadata.yaml").exists()
+        assert summary["goal"]["x"] == 1.0 and summary["agreement"]["n"] > 0
+        assert f"report: {summary['out_dir']}" in printed
+    assert index["bags"][1]["bag"]["storage"] == "rosbag1"
+    assert index["bags"][2]["topics"]["cmd_type"] == "geometry_msgs/msg/TwistStamped"
+    assert index["bags"][0]["model"]["path"] == str(model)
+
+
+def test_replay_bags_api(good_bag: Path, tmp_path: Path) -> None:
+    result = replay_bags([good_bag], GoalSeekingStub(), tmp_path / "out", FAST)
+    assert result["bags"][0]["n_scans"] == 30 and result["out_dir"] == str(tmp_path / "out")

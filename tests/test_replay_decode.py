@@ -1,0 +1,97 @@
+"""The replay's fast readers of LaserScan, Odometry and Twist bytes agree with rosbags, field
+by field, on every real recording and on ROS 1 / ROS 2 bags written here."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import BAGS, require_shared
+from replay_support import simple_bag_messages, typestore, write_ros1_bag, write_ros2_bag
+
+from mapless.runtime.controller import yaw_from_quaternion
+from mapless.runtime.replay import (
+    LASER_SCAN,
+    ODOMETRY,
+    TWIST,
+    TWIST_STAMPED,
+    decode_odom_pose,
+    decode_scan,
+    decode_twist,
+    open_bag,
+)
+
+
+def check_bag(path: Path) -> dict[str, int]:
+    """Decode every scan/odom/twist both ways; return how many of each were compared."""
+    counts = {LASER_SCAN: 0, ODOMETRY: 0, TWIST: 0, TWIST_STAMPED: 0}
+    with open_bag(path) as reader:
+        ros1 = not reader.is2
+        conns = [c for c in reader.connections if c.msgtype in counts]
+        for conn, _, raw in reader.messages(connections=conns):
+            ref: Any = reader.deserialize(raw, conn.msgtype)
+            counts[conn.msgtype] += 1
+            if conn.msgtype == LASER_SCAN:
+                fast = decode_scan(raw, ros1)
+                assert fast is not None
+                for name in ("angle_min", "angle_max", "angle_increment", "range_min", "range_max"):
+                    assert getattr(fast, name) == getattr(ref, name), name
+                assert fast.frame_id == ref.header.frame_id
+                assert fast.stamp_s == ref.header.stamp.sec + 1e-9 * ref.header.stamp.nanosec
+                assert fast.ranges.dtype == np.float32
+                np.testing.assert_array_equal(fast.ranges, ref.ranges)
+            elif conn.msgtype == ODOMETRY:
+                p, q = ref.pose.pose.position, ref.pose.pose.orientation
+                assert decode_odom_pose(raw, ros1) == (
+                    p.x,
+                    p.y,
+                    yaw_from_quaternion(q.x, q.y, q.z, q.w),
+                )
+            else:
+                twist = ref.twist if conn.msgtype == TWIST_STAMPED else ref
+                assert decode_twist(raw, conn.msgtype, ros1) == (twist.linear.x, twist.angular.z)
+    return counts
+
+
+@pytest.mark.parametrize("name", sorted(BAGS))
+def test_fast_decoding_matches_rosbags_on_real_bags(name: str) -> None:
+    counts = check_bag(require_shared(BAGS[name]))
+    assert counts[LASER_SCAN] > 0
+    if name != "hokuyo":
+        assert counts[ODOMETRY] > 0 and counts[TWIST] > 0
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap", "ros1"])
+def test_fast_decoding_matches_rosbags_on_written_bags(storage: str, tmp_path: Path) -> None:
+    store = typestore()
+    messages = simple_bag_messages(store, n_scans=6, beams=361) + simple_bag_messages(
+        store, n_scans=4, beams=7, t0_ns=1_800_000_000_000_000_000, cmd="stamped"
+    )
+    for m in messages:  # frame ids of every length exercise the alignment padding
+        if m.msgtype in (LASER_SCAN, TWIST_STAMPED):
+            m.msg.header.frame_id = "x" * (m.t_ns // 200_000_000 % 7)
+    if storage == "ros1":
+        messages = [m for m in messages if m.msgtype != TWIST_STAMPED]  # one type per topic
+        bag = write_ros1_bag(tmp_path / "b.bag", messages)
+    else:
+        for m in messages:
+            if m.msgtype == TWIST_STAMPED:
+                m.topic = "/cmd_vel_stamped"
+        bag = write_ros2_bag(tmp_path / "b", messages, storage=storage)
+    counts = check_bag(bag)
+    assert counts[LASER_SCAN] == 10 and counts[ODOMETRY] == 10
+    if storage != "ros1":
+        assert counts[TWIST_STAMPED] == 2
+
+
+def test_unexpected_bytes_give_none() -> None:
+    assert decode_scan(b"", False) is None
+    assert decode_scan(b"\x01\x00\x00\x00" + bytes(40), False) is None  # big-endian CDR
+    assert decode_scan(b"\x00\x01\x00\x00" + bytes(10), False) is None  # truncated
+    assert decode_odom_pose(b"\x00\x01\x00\x00" + bytes(30), False) is None
+    assert decode_twist(b"\x00\x01\x00\x00" + bytes(20), TWIST, False) is None
+    assert decode_twist(b"\x00\x01\x00\x00" + bytes(48), TWIST, False) == (0.0, 0.0)
+    assert not math.isnan(decode_twist(bytes(48), TWIST, True)[0])  # type: ignore[index]
