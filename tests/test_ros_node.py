@@ -267,6 +267,11 @@ def test_replayed_bag_scans_get_one_matching_command_each(
     # The comparison above is only meaningful if the policy actually drove on most scans.
     for name, scans in bags.items():
         assert running[name] >= 0.9 * len(scans), (name, running[name], len(scans))
+    # Replayed as fast as the node answers, the scans arrive far faster than the 5 Hz the
+    # policy was trained for: the node says so, on the status topic and in its log.
+    warning = answers[-1]["rate_warning"]
+    assert warning and "trained for a 200 ms control period" in warning, warning
+    assert warning in node.log()
 
 
 # --------------------------------------------------------------------------- (b) watchdog
@@ -388,6 +393,46 @@ def test_goal_from_goal_pose_topic_and_reaching_it_stops(policy_path: Path, doma
     finally:
         node.stop()
         endpoint.close()
+
+
+@pytest.mark.timeout(60)
+def test_goal_parameters_change_at_runtime_and_the_rest_are_read_only(
+    policy_path: Path, domain_id: int, endpoint: RosEndpoint
+) -> None:
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    node = start_node(policy_path, domain_id, endpoint)
+    try:
+        client = AsyncParameterClient(endpoint.node, "mapless")
+        assert client.wait_for_services(timeout_sec=10.0)
+
+        def call(future: Any) -> Any:
+            assert endpoint.spin_until(future.done, 5.0)
+            return future.result()
+
+        described = call(client.describe_parameters(["max_range", "threads", "goal_x"]))
+        max_range, threads, goal_x = described.descriptors
+        assert max_range.read_only and "sector distances" in max_range.description
+        fp = max_range.floating_point_range[0]
+        assert (fp.from_value, fp.to_value) == (0.1, 100.0)
+        assert threads.integer_range[0].from_value == 1 and not goal_x.read_only
+
+        stepper = Stepper(endpoint)
+        assert stepper.until(lambda s: s["state"] == "no_goal")["goal"] is None
+        results = call(
+            client.set_parameters([Parameter("goal_x", value=1.0), Parameter("goal_y", value=0.5)])
+        ).results
+        assert all(r.successful for r in results)
+        driving = stepper.until(lambda s: s["state"] == "running")
+        assert driving["goal"] == [1.0, 0.5]
+        refused = call(client.set_parameters([Parameter("max_range", value=5.0)])).results[0]
+        assert not refused.successful and "read-only" in refused.reason
+        assert stepper.step()["state"] == "running"
+        call(client.set_parameters([Parameter("goal_x", value=math.nan)]))
+        assert stepper.until(lambda s: s["state"] == "no_goal")["goal"] is None
+    finally:
+        node.stop()
 
 
 # --------------------------------------------------------------------------- (d) bad messages
