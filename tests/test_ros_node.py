@@ -523,3 +523,27 @@ def test_model_for_another_contract_is_refused_at_startup(
     assert code == 2, log
     assert "was made for contract" in log and "robot.name" in log, log
     assert "turtlebot3_waffle_pi" in log
+
+
+def test_deploy_doc_lists_every_parameter_with_its_default() -> None:
+    from conftest import REPO_ROOT
+
+    from mapless.runtime.ros_node import PARAMETERS
+
+    rows = {}
+    for line in (REPO_ROOT / "docs" / "deploy.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 5 and cells[0].startswith("`"):
+            rows[cells[0].strip("`")] = cells
+    for spec in PARAMETERS:
+        assert spec.name in rows, f"docs/deploy.md has no row for parameter {spec.name}"
+        d = spec.default
+        if isinstance(d, bool):
+            text = f"`{str(d).lower()}`"
+        elif isinstance(d, float) and math.isnan(d):
+            text = "NaN (none)"
+        else:
+            text = f"`{d}`" if d != "" else '`""`'
+        assert rows[spec.name][1] == text, (spec.name, rows[spec.name][1], text)
+        assert (rows[spec.name][3] == "yes") == (not spec.read_only), spec.name
+    assert set(rows) == {spec.name for spec in PARAMETERS}
