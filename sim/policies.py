@@ -52,7 +52,7 @@ def goal_seeking_policy() -> Policy:
 
 
 def load_policy(spec: str, seed: int = 0) -> Policy:
-    """``random``, ``heuristic``, a checkpoint ``.pt`` (needs mapless.train) or an ``.onnx`` file."""
+    """random, heuristic, a checkpoint .pt (needs mapless.train) or an .onnx file."""
     if spec == "random":
         return random_policy(seed)
     if spec == "heuristic":
@@ -60,7 +60,7 @@ def load_policy(spec: str, seed: int = 0) -> Policy:
     path = Path(spec)
     if path.suffix not in (".pt", ".onnx"):
         raise SimError(
-            f"policy must be 'random', 'heuristic', a checkpoint .pt or an .onnx file; got {spec!r}"
+            f"policy must be random, heuristic, a checkpoint .pt or an .onnx file; got {spec!r}"
         )
     if not path.is_file():
         raise SimError(f"policy file {str(path)!r} does not exist")

@@ -89,7 +89,7 @@ def rollout(
             outcome = 0
             prev_pose = sim.pose[0].copy()
             continue
-        obs, _r, term, trunc, info = env.step(action.astype(np.float32))
+        obs, _r, _term, _trunc, info = env.step(action.astype(np.float32))
         new_pose = sim.pose[0]
         dyaw = float(np.mod(new_pose[2] - prev_pose[2] + np.pi, 2 * np.pi) - np.pi)
         twist = (float(np.hypot(*(new_pose[:2] - prev_pose[:2])) / dt), dyaw / dt)

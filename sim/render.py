@@ -74,11 +74,9 @@ def render_world(
         tile = Image.fromarray(rgb[::-1])
         x0p, y1p = px(gx0 + c0 * res, gy0 + r0 * res)
         x1p, y0p = px(gx0 + c1 * res, gy0 + r1 * res)
-        tw, th = max(int(round(x1p - x0p)), 1), max(int(round(y1p - y0p)), 1)
+        tw, th = max(round(x1p - x0p), 1), max(round(y1p - y0p), 1)
         img = Image.new("RGB", (size, size), BG)
-        img.paste(
-            tile.resize((tw, th), Image.Resampling.NEAREST), (int(round(x0p)), int(round(y0p)))
-        )
+        img.paste(tile.resize((tw, th), Image.Resampling.NEAREST), (round(x0p), round(y0p)))
     else:
         img = Image.new("RGB", (size, size), BG)
     draw = ImageDraw.Draw(img)
