@@ -200,3 +200,17 @@ def test_cli_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert run(args) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["global_step"] >= 600 and summary["stopped"] == "steps"
+
+
+def test_init_from_checkpoint(tmp_path: Path) -> None:
+    train(_config(tmp_path / "a", total_steps=512))
+    trainer = Trainer(_config(tmp_path / "b", init_from=str(tmp_path / "a" / LAST)))
+    _assert_same(trainer.model.state_dict(), _weights(tmp_path / "a" / LAST))
+    with pytest.raises(TrainError, match="differs"):
+        Trainer(
+            _config(
+                tmp_path / "c",
+                init_from=str(tmp_path / "a" / LAST),
+                model=ModelConfig(arch="vanilla"),
+            )
+        )

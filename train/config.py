@@ -46,6 +46,8 @@ class TrainConfig:
         final_eval_maps: also evaluate the final policy in the shared maps (if present).
         final_eval_map_episodes: episodes per shared map in the final evaluation.
         run_dir: where checkpoints, config.json, CSVs and TensorBoard logs go.
+        init_from: start from this checkpoint's weights and normalizer (fine-tuning or a
+            curriculum; the architecture must match); empty: fresh initialization.
         torch_threads: torch intra-op threads (1 keeps runs bit-reproducible).
         progress: show a tqdm progress bar.
         tensorboard: write TensorBoard scalars.
@@ -66,6 +68,7 @@ class TrainConfig:
     final_eval_maps: bool = False
     final_eval_map_episodes: int = 20
     run_dir: str = "runs/train"
+    init_from: str = ""
     torch_threads: int = 1
     progress: bool = True
     tensorboard: bool = True

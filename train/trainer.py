@@ -156,6 +156,8 @@ class Trainer:
         self.logger = TrainLogger(self.run_dir, tensorboard=config.tensorboard)
         self.recent_returns: deque[float] = deque(maxlen=50)
         self.recent_success: deque[float] = deque(maxlen=100)
+        if config.init_from:
+            self._init_from(Path(config.init_from))
         if resume:
             self._resume()
         self.config.save(self.run_dir / "config.json")
@@ -180,6 +182,17 @@ class Trainer:
             global_step=self.progress.global_step,
             extra=self._extra(),
         )
+
+    def _init_from(self, path: Path) -> None:
+        model, _ = load_checkpoint(path)
+        if model.config != self.config.model:
+            raise TrainError(
+                f"--init-from {path}: its model {model.config} differs from this run's "
+                f"{self.config.model}; pass the same --arch/--width/--depth/--activation"
+            )
+        self.model.load_state_dict(model.state_dict())
+        self.model.train()
+        log.info("initialized weights and normalizer from %s", path)
 
     def _resume(self) -> None:
         path = self.run_dir / LAST
