@@ -599,11 +599,20 @@ class BatchSim:
             slip = self.rand.slip_max * self.noise["slip"].take(all_envs)
         k_sub = self.config.substeps
         dts = dt / k_sub
-        # Wheel speeds at the end of each substep: with a constant target and an
-        # acceleration budget of accel·dts per substep, w_k = w0 + clip(target − w0, ±k·a·dts).
-        ks = np.arange(1, k_sub + 1, dtype=np.float64)[:, None, None]
-        budget = (self.true_accel * dts)[None, :, None] * ks
-        wheel_k = self.wheels[None] + np.clip(target[None] - self.wheels[None], -budget, budget)
+        # Each wheel approaches its target at the acceleration limit a, then holds it:
+        # w(t) = w0 + clip(target − w0, ±a·t). Its exact mean over every substep drives the
+        # substep's arc, so distances are exact for straight motion.
+        accel = self.true_accel[None, :, None]
+        delta = (target - self.wheels)[None]
+        t_sat = np.abs(delta) / accel
+        t = (np.arange(k_sub + 1, dtype=np.float64)[:, None] * dts[None, :])[..., None]
+        area = self.wheels[None] * t + np.where(
+            t < t_sat, np.sign(delta) * accel * t * t / 2.0, delta * (t - t_sat / 2.0)
+        )
+        wheel_k = np.diff(area, axis=0) / dts[None, :, None]  # mean rim speed per substep
+        wheel_end = self.wheels + np.clip(
+            target - self.wheels, -(self.true_accel * dt)[:, None], (self.true_accel * dt)[:, None]
+        )
         turning = wheel_k * noise_f[None]
         ground = turning * (1.0 - slip)[None]
         enc = turning * (self.robot.wheel_radius_m / self.true_radius)[None, :, None]
@@ -623,7 +632,7 @@ class BatchSim:
         odoms = both[:, n:]
         speeds = np.stack([v[:, :n], w[:, :n], v[:, n:], w[:, n:]], axis=1)  # (K, 4, N)
         sweep = ((np.abs(v[:, :n]) + np.abs(w[:, :n]) * self.body_radius) * dts).sum(axis=0)
-        wheels = wheel_k[-1]
+        wheels = wheel_end
         self.wheels = wheels
         mov_before = mov_after = None
         if self.n_moving:

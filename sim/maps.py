@@ -48,9 +48,15 @@ class OccupancyMap:
 
     @property
     def traversable(self) -> npt.NDArray[np.bool_]:
-        """True where a robot may be: known free (value below free_thresh·100)."""
+        """True where a robot may be: known free space.
+
+        trinary / scale: cells whose value is 0 (p < free_thresh); raw: values in
+        [0, free_thresh·100). Occupied, uncertain and unknown cells are not traversable.
+        """
         occ = self.occupancy.astype(np.int16)
-        return np.asarray((occ >= 0) & (occ < self.free_thresh * 100.0), dtype=bool)
+        if self.mode == "raw":
+            return np.asarray((occ >= 0) & (occ < self.free_thresh * 100.0), dtype=bool)
+        return np.asarray(occ == 0, dtype=bool)
 
     @property
     def size_m(self) -> tuple[float, float]:
