@@ -856,7 +856,7 @@ def format_report(report: dict[str, Any]) -> str:
     if "peak_rss_mb" in rss:
         lines.append(
             f"  runtime-only peak RSS {rss['peak_rss_mb']:.1f} MB "
-            f"(heavy modules loaded: {rss['heavy_modules_loaded'] or 'none'})"
+            f"(heavy modules loaded: {rss.get('heavy_modules_loaded') or 'none'})"
         )
     lines.append("targets:")
     lines.extend(format_verdict(report.get("verdict", [])))
