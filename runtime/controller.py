@@ -23,14 +23,20 @@ import numpy as np
 import numpy.typing as npt
 
 from mapless.runtime.contract import (
+    ACTION_DIM,
+    N_SECTORS,
+    STATE_DIM,
     Contract,
+    Scan,
     Sectors,
     SectorSpec,
     WheelCommands,
     actions_to_commands,
     build_state,
+    build_states,
     check_scan_geometry,
     compute_sectors,
+    compute_sectors_batch,
     zero_command,
 )
 from mapless.runtime.errors import MaplessRuntimeError
@@ -128,6 +134,125 @@ class StepResult:
     raw_action: npt.NDArray[np.float32] | None = None
     goal_distance_m: float = math.nan
     inference_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """The outcomes of :meth:`Controller.on_scan_batch`, column-wise: row i is scan i.
+
+    Attributes:
+        states, faults, details, stamps_s: as in :class:`StepResult`, one per scan.
+        has_sectors: False where the scan could not be read (then sectors are NaN).
+        sectors: (N, 9) float32 metres; blind (N, 9); scan_fault (N,): as in :class:`Sectors`.
+        command: the commands, fields of shape (N, 2) and (N,).
+        obs: (N, 14) float32, NaN where the policy was not run.
+        raw_action: (N, 2) float32, NaN where the policy did not return an action.
+        goal_distance_m: (N,), NaN where not computed; inference_s: (N,), 0 where not run.
+    """
+
+    states: list[ControllerState]
+    faults: list[Fault]
+    details: list[str]
+    stamps_s: npt.NDArray[np.float64]
+    has_sectors: npt.NDArray[np.bool_]
+    sectors: npt.NDArray[np.float32]
+    blind: npt.NDArray[np.bool_]
+    scan_fault: npt.NDArray[np.bool_]
+    command: WheelCommands
+    obs: npt.NDArray[np.float32]
+    raw_action: npt.NDArray[np.float32]
+    goal_distance_m: npt.NDArray[np.float64]
+    inference_s: npt.NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    @classmethod
+    def from_steps(cls, steps: list[StepResult]) -> BatchResult:
+        """Column-wise view of single-step results."""
+        n = len(steps)
+        has = np.array([s.sectors is not None for s in steps], dtype=np.bool_)
+        sectors = np.full((n, N_SECTORS), np.nan, dtype=np.float32)
+        blind = np.zeros((n, N_SECTORS), dtype=np.bool_)
+        scan_fault = np.zeros(n, dtype=np.bool_)
+        obs = np.full((n, STATE_DIM), np.nan, dtype=np.float32)
+        raw = np.full((n, ACTION_DIM), np.nan, dtype=np.float32)
+        for i, s in enumerate(steps):
+            if s.sectors is not None:
+                sectors[i] = s.sectors.distances
+                blind[i] = s.sectors.blind
+                scan_fault[i] = bool(s.sectors.fault)
+            if s.obs is not None:
+                obs[i] = s.obs
+            if s.raw_action is not None:
+                raw[i] = s.raw_action
+        command = WheelCommands(
+            action=np.array([s.command.action for s in steps], dtype=np.float64).reshape(n, 2),
+            wheel_mps=np.array([s.command.wheel_mps for s in steps], dtype=np.float64).reshape(
+                n, 2
+            ),
+            wheel_radps=np.array([s.command.wheel_radps for s in steps], dtype=np.float64).reshape(
+                n, 2
+            ),
+            linear_x=np.array([s.command.linear_x for s in steps], dtype=np.float64),
+            angular_z=np.array([s.command.angular_z for s in steps], dtype=np.float64),
+        )
+        return cls(
+            states=[s.state for s in steps],
+            faults=[s.fault for s in steps],
+            details=[s.detail for s in steps],
+            stamps_s=np.array([s.stamp_s for s in steps], dtype=np.float64),
+            has_sectors=has,
+            sectors=sectors,
+            blind=blind,
+            scan_fault=scan_fault,
+            command=command,
+            obs=obs,
+            raw_action=raw,
+            goal_distance_m=np.array([s.goal_distance_m for s in steps], dtype=np.float64),
+            inference_s=np.array([s.inference_s for s in steps], dtype=np.float64),
+        )
+
+    def step(self, i: int) -> StepResult:
+        """Row ``i`` as a :class:`StepResult`."""
+        c = self.command
+        command = WheelCommands(
+            action=c.action[i].copy(),
+            wheel_mps=c.wheel_mps[i].copy(),
+            wheel_radps=c.wheel_radps[i].copy(),
+            linear_x=np.asarray(c.linear_x[i]),
+            angular_z=np.asarray(c.angular_z[i]),
+        )
+        sectors = (
+            Sectors(self.sectors[i].copy(), self.blind[i].copy(), bool(self.scan_fault[i]))
+            if self.has_sectors[i]
+            else None
+        )
+        obs = self.obs[i].copy() if not np.isnan(self.obs[i]).all() else None
+        raw = self.raw_action[i].copy() if not np.isnan(self.raw_action[i]).all() else None
+        return StepResult(
+            command,
+            self.states[i],
+            self.faults[i],
+            self.details[i],
+            float(self.stamps_s[i]),
+            sectors=sectors,
+            obs=obs,
+            raw_action=raw,
+            goal_distance_m=float(self.goal_distance_m[i]),
+            inference_s=float(self.inference_s[i]),
+        )
+
+
+def _zero_commands(n: int) -> WheelCommands:
+    """n stop commands (what zero_command gives, as (n, 2) and (n,) arrays)."""
+    return WheelCommands(
+        action=np.zeros((n, 2)),
+        wheel_mps=np.zeros((n, 2)),
+        wheel_radps=np.zeros((n, 2)),
+        linear_x=np.zeros(n),
+        angular_z=np.zeros(n),
+    )
 
 
 def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
@@ -338,6 +463,289 @@ class Controller:
             inference_s=inference_s,
         )
 
+    # ------------------------------------------------------------------ batches (replay)
+
+    def on_scan_batch(
+        self,
+        ranges: npt.ArrayLike,
+        angle_min: float,
+        angle_increment: float,
+        range_min: float,
+        range_max: float,
+        stamps_s: npt.ArrayLike,
+        poses: npt.ArrayLike | None = None,
+        odom_stamps_s: npt.ArrayLike | None = None,
+        frame_id: str = "",
+    ) -> BatchResult:
+        """Many scans of one geometry at once, with the same results as one call per scan.
+
+        Equivalent to, for each row i: ``update_odom(*poses[i], odom_stamps_s[i])`` when
+        ``poses[i]`` is finite (NaN rows mean "no new odometry before this scan"), then
+        ``on_scan(Scan(angle_min, angle_increment, range_min, range_max, ranges[i]),
+        stamps_s[i])``. Bag replay uses it; ``tests/test_controller.py`` checks it against
+        the per-scan path value for value.
+
+        What does not depend on the previous step (sectors, faults, goal distances, the
+        state vectors) is computed for the whole batch; only the policy runs scan by scan,
+        because each state holds the previous action. That previous action is predicted as
+        the clipped raw action (exact whenever the twist limits do not bind) and then checked
+        against the contract's command conversion of the whole batch; after a wrong
+        prediction the rest of the batch is redone step by step. The policy must therefore be
+        deterministic, as ONNX policies are. Shutdown, ``expected_frame``, the acceleration
+        limiter and scans the contract refuses go through :meth:`on_scan` one by one.
+
+        Args:
+            ranges: (N, beams) ranges of N scans sharing the angle and range fields.
+            stamps_s: (N,) scan times (the caller's clock, ascending).
+            poses: (N, 3) latest odometry x, y, yaw at each scan (None: no new odometry).
+            odom_stamps_s: (N,) when each of those odometry poses was received.
+            frame_id: the scans' frame (checked only with ``expected_frame``).
+        """
+        stamps = np.asarray(stamps_s, dtype=np.float64).reshape(-1)
+        n = int(stamps.size)
+        r = np.asarray(ranges)
+        if poses is not None:
+            p = np.asarray(poses, dtype=np.float64).reshape(n, 3)
+            o = np.asarray(odom_stamps_s, dtype=np.float64).reshape(n)
+            new_odom: npt.NDArray[np.bool_] = np.asarray(np.isfinite(p).all(axis=1))
+        else:
+            p = np.zeros((n, 3))
+            o = np.zeros(n)
+            new_odom = np.zeros(n, dtype=np.bool_)
+
+        def scan(i: int) -> Scan:
+            return Scan(angle_min, angle_increment, range_min, range_max, r[i], frame_id=frame_id)
+
+        def one_by_one() -> BatchResult:
+            results = []
+            for i in range(n):
+                if new_odom[i]:
+                    self.update_odom(p[i, 0], p[i, 1], p[i, 2], o[i])
+                results.append(self.on_scan(scan(i), float(stamps[i])))
+            return BatchResult.from_steps(results)
+
+        if (
+            n == 0
+            or self._shutdown
+            or self.config.expected_frame
+            or self.config.accel_limit
+            or r.ndim != 2
+            or r.shape[0] != n
+        ):
+            return one_by_one()
+        try:
+            compute_sectors(scan(0), self.spec)  # the per-scan checks of the scan's fields
+            sectors = compute_sectors_batch(
+                r, angle_min, angle_increment, range_min, range_max, self.spec
+            )
+        except MaplessRuntimeError:
+            return one_by_one()
+        geometry_error = self._check_geometry(scan(0), int(r.shape[1]))
+        for stamp in stamps.tolist():
+            self._track_rate(stamp)
+            self.last_scan_s = stamp
+
+        # The pose in effect at each scan: the latest finite odometry row, else the current.
+        latest = np.maximum.accumulate(np.where(new_odom, np.arange(n), -1))
+        has_pose = latest >= 0
+        px = np.where(has_pose, p[np.maximum(latest, 0), 0], np.nan)
+        py = np.where(has_pose, p[np.maximum(latest, 0), 1], np.nan)
+        pyaw = np.where(has_pose, p[np.maximum(latest, 0), 2], np.nan)
+        ostamp = np.where(has_pose, o[np.maximum(latest, 0)], self.odom_stamp_s)
+        if self.pose is not None:
+            px = np.where(has_pose, px, self.pose[0])
+            py = np.where(has_pose, py, self.pose[1])
+            pyaw = np.where(has_pose, pyaw, self.pose[2])
+            has_pose = np.ones(n, dtype=np.bool_)
+        if has_pose[-1]:
+            self.pose = (float(px[-1]), float(py[-1]), float(pyaw[-1]))
+            self.odom_stamp_s = float(ostamp[-1])
+
+        states = [ControllerState.RUNNING] * n
+        faults = [Fault.NONE] * n
+        details = [""] * n
+        goal_distance = np.full(n, np.nan)
+        candidate = np.zeros(n, dtype=np.bool_)
+        fault_state = ControllerState.FAULT
+        if geometry_error is not None:
+            states = [fault_state] * n
+            faults = [Fault.SCAN_GEOMETRY] * n
+            details = [geometry_error] * n
+        else:
+            scan_fault = np.asarray(sectors.fault, dtype=np.bool_)
+            age = stamps - ostamp
+            stale = age > self.config.odom_timeout_s
+            distance = np.full(n, np.nan)
+            if self.goal is not None:
+                distance = np.hypot(self.goal[0] - px, self.goal[1] - py)
+            reached = distance <= self.config.goal_tolerance_m
+            timeout = self.config.odom_timeout_s
+            for i in range(n):
+                if scan_fault[i]:
+                    states[i], faults[i] = fault_state, Fault.SCAN_FAULT
+                    details[i] = "no valid beam in the frontal 180°"
+                elif self.goal is None:
+                    states[i], details[i] = ControllerState.NO_GOAL, "waiting for a goal"
+                elif not has_pose[i]:
+                    states[i], faults[i] = fault_state, Fault.NO_ODOM
+                    details[i] = "no odometry received yet"
+                elif stale[i]:
+                    states[i], faults[i] = fault_state, Fault.ODOM_STALE
+                    details[i] = f"latest odometry is {age[i]:.2f} s old (limit {timeout} s)"
+                elif reached[i]:
+                    goal_distance[i] = distance[i]
+                    states[i] = ControllerState.GOAL_REACHED
+                    details[i] = f"goal reached ({float(distance[i]):.3f} m)"
+                else:
+                    goal_distance[i] = distance[i]
+                    candidate[i] = True
+
+        obs = np.full((n, STATE_DIM), np.nan, dtype=np.float32)
+        raw_actions = np.full((n, ACTION_DIM), np.nan, dtype=np.float32)
+        inference = np.zeros(n)
+        running = np.zeros(n, dtype=np.bool_)
+        if candidate.any():
+            assert self.goal is not None
+            idx = np.flatnonzero(candidate)
+            obs[idx] = build_states(
+                sectors.distances[idx],
+                np.stack([px[idx], py[idx], pyaw[idx]], axis=1),
+                np.broadcast_to(np.asarray(self.goal, dtype=np.float64), (idx.size, 2)),
+                np.zeros((idx.size, ACTION_DIM)),
+                self.contract,
+            )
+            prev = self.prev_action.copy()
+            start, exact = 0, False
+            while True:
+                wrong = self._run_policy_steps(
+                    start,
+                    exact,
+                    prev,
+                    candidate,
+                    obs,
+                    raw_actions,
+                    inference,
+                    running,
+                    states,
+                    faults,
+                    details,
+                )
+                if wrong is None:
+                    break
+                # The prediction of step `wrong`'s commanded action was off: redo the rest.
+                prev = actions_to_commands(
+                    raw_actions[wrong].astype(np.float64), self.robot
+                ).action.astype(np.float64)
+                start, exact = wrong + 1, True
+
+        command = _zero_commands(n)
+        if running.any():
+            converted = actions_to_commands(raw_actions[running].astype(np.float64), self.robot)
+            for name in ("action", "wheel_mps", "wheel_radps", "linear_x", "angular_z"):
+                getattr(command, name)[running] = getattr(converted, name)
+        if states[-1] is ControllerState.RUNNING:
+            self.prev_action = np.array(command.action[-1], dtype=np.float64)
+        else:
+            self.prev_action = np.zeros(2, dtype=np.float64)
+        if running.any():
+            self._prev_command_s = float(stamps[np.flatnonzero(running)[-1]])
+        result = BatchResult(
+            states=states,
+            faults=faults,
+            details=details,
+            stamps_s=stamps,
+            has_sectors=np.ones(n, dtype=np.bool_),
+            sectors=np.asarray(sectors.distances, dtype=np.float32),
+            blind=np.asarray(sectors.blind, dtype=np.bool_),
+            scan_fault=np.asarray(sectors.fault, dtype=np.bool_).reshape(n),
+            command=command,
+            obs=obs,
+            raw_action=raw_actions,
+            goal_distance_m=goal_distance,
+            inference_s=inference,
+        )
+        self.last_result = result.step(n - 1)
+        return result
+
+    def _run_policy_steps(
+        self,
+        start: int,
+        exact: bool,
+        prev: npt.NDArray[np.float64],
+        candidate: npt.NDArray[np.bool_],
+        obs: npt.NDArray[np.float32],
+        raw_actions: npt.NDArray[np.float32],
+        inference: npt.NDArray[np.float64],
+        running: npt.NDArray[np.bool_],
+        states: list[ControllerState],
+        faults: list[Fault],
+        details: list[str],
+    ) -> int | None:
+        """The sequential part of :meth:`on_scan_batch`, from row ``start``.
+
+        Returns the first row whose predicted commanded action turned out wrong (the rows
+        after it must be redone with ``exact``), or None.
+        """
+        act = self.policy.act
+        clock = time.perf_counter
+        # The previous action as build_states writes it: float32 of a value in [-1, 1]. Kept
+        # as Python floats (exactly float32 values) because this loop runs once per scan.
+        p0, p1 = prev.astype(np.float32).tolist()
+        used: dict[int, tuple[float, float]] = {}  # row -> predicted action fed to the next
+        last_running = -1
+        n = candidate.size
+        running_state, no_fault = ControllerState.RUNNING, Fault.NONE
+        for i in range(start, n):
+            if not candidate[i]:
+                p0 = p1 = 0.0
+                last_running = -1
+                continue
+            row = obs[i]
+            row[STATE_DIM - 2] = p0
+            row[STATE_DIM - 1] = p1
+            if last_running >= 0:
+                used[last_running] = (p0, p1)
+            if exact:
+                running[i] = False
+                raw_actions[i] = np.nan
+                inference[i] = 0.0
+                states[i], faults[i], details[i] = running_state, no_fault, ""
+            t0 = clock()
+            try:
+                raw = np.asarray(act(row), dtype=np.float32).reshape(-1)
+            except Exception as exc:  # any policy failure must stop the robot
+                states[i], faults[i] = ControllerState.FAULT, Fault.POLICY_ERROR
+                details[i] = f"{type(exc).__name__}: {exc}"
+                p0 = p1 = 0.0
+                last_running = -1
+                continue
+            inference[i] = clock() - t0
+            if raw.shape != (2,) or not (math.isfinite(raw[0]) and math.isfinite(raw[1])):
+                states[i], faults[i] = ControllerState.FAULT, Fault.POLICY_ERROR
+                details[i] = f"policy returned {raw!r}; expected 2 finite numbers"
+                p0 = p1 = 0.0
+                last_running = -1
+                continue
+            raw_actions[i] = raw
+            running[i] = True
+            if exact:
+                exact_action = actions_to_commands(raw.astype(np.float64), self.robot).action
+                p0, p1 = exact_action.astype(np.float32).tolist()
+            else:
+                r0, r1 = raw.tolist()  # float32 values: clipping to [-1, 1] stays exact
+                p0 = -1.0 if r0 < -1.0 else 1.0 if r0 > 1.0 else r0
+                p1 = -1.0 if r1 < -1.0 else 1.0 if r1 > 1.0 else r1
+            last_running = i
+        if exact or not used:
+            return None
+        rows = np.array(sorted(used))
+        exact32 = actions_to_commands(
+            raw_actions[rows].astype(np.float64), self.robot
+        ).action.astype(np.float32)
+        predicted = np.array([used[k] for k in rows.tolist()], dtype=np.float32)
+        bad = np.flatnonzero((exact32 != predicted).any(axis=1))
+        return int(rows[bad[0]]) if bad.size else None
+
     def _limit_acceleration(
         self, action: npt.NDArray[np.float64], stamp_s: float
     ) -> npt.NDArray[np.float64]:
@@ -373,6 +781,7 @@ class Controller:
 
 
 __all__ = [
+    "BatchResult",
     "Controller",
     "ControllerConfig",
     "ControllerState",

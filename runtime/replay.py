@@ -50,12 +50,12 @@ import numpy.typing as npt
 
 from mapless.runtime.contract import N_SECTORS, STATE_LAYOUT, Contract, contract_summary
 from mapless.runtime.controller import (
+    BatchResult,
     Controller,
     ControllerConfig,
     ControllerState,
     Fault,
     Policy,
-    StepResult,
     yaw_from_quaternion,
 )
 from mapless.runtime.errors import MaplessRuntimeError
@@ -90,6 +90,9 @@ ANGULAR_DEADBAND_RADPS = 0.05
 LINEAR_DEADBAND_MPS = 0.01
 
 OUTPUT_FILES = ("steps.csv", "summary.json", "sectors.png", "commands.png", "replay_bag")
+
+#: Consecutive scans of one geometry go to the controller in batches of at most this many.
+REPLAY_BATCH = 1024
 
 _STATES = list(ControllerState)
 _FAULTS = list(Fault)
@@ -554,47 +557,41 @@ class StepTable:
             self.cols[name] = grown
         self.capacity = new
 
-    def append(
+    def append_batch(
         self,
-        bag_time_ns: int,
-        header_stamp_s: float,
+        bag_time_ns: Sequence[int],
+        header_stamp_s: Sequence[float],
         n_beams: int,
-        result: StepResult,
-        pose: tuple[float, float, float] | None,
-        recorded: tuple[float, float] | None,
+        batch: BatchResult,
+        poses: npt.NDArray[np.float64],
     ) -> None:
-        """Add one scan's controller result."""
-        if self.n == self.capacity:
+        """Add the controller's results for consecutive scans (``poses``: (N, 3), NaN: none)."""
+        k = len(batch)
+        while self.n + k > self.capacity:
             self._grow()
-        i = self.n
+        rows = slice(self.n, self.n + k)
         c = self.cols
-        c["bag_time_ns"][i] = bag_time_ns
-        c["header_stamp_s"][i] = header_stamp_s
-        c["n_beams"][i] = n_beams
-        if result.sectors is not None:
-            c["sectors"][i] = result.sectors.distances
-            c["blind"][i] = result.sectors.blind
-            c["scan_fault"][i] = bool(result.sectors.fault)
-        if result.obs is not None:
-            c["obs"][i] = result.obs
-        if result.raw_action is not None:
-            c["raw_action"][i] = result.raw_action
-        cmd = result.command
-        c["action"][i] = cmd.action
-        c["wheel_mps"][i] = cmd.wheel_mps
-        c["wheel_radps"][i] = cmd.wheel_radps
-        c["linear_x"][i] = cmd.linear_x
-        c["angular_z"][i] = cmd.angular_z
-        c["state"][i] = _STATES.index(result.state)
-        c["fault"][i] = _FAULTS.index(result.fault)
-        if pose is not None:
-            c["pose"][i] = pose
-        c["goal_distance_m"][i] = result.goal_distance_m
-        if recorded is not None:
-            c["recorded"][i] = recorded
-        c["inference_s"][i] = result.inference_s
-        self.details.append(result.detail)
-        self.n += 1
+        c["bag_time_ns"][rows] = bag_time_ns
+        c["header_stamp_s"][rows] = header_stamp_s
+        c["n_beams"][rows] = n_beams
+        c["sectors"][rows] = batch.sectors
+        c["blind"][rows] = batch.blind
+        c["scan_fault"][rows] = batch.scan_fault
+        c["obs"][rows] = batch.obs
+        c["raw_action"][rows] = batch.raw_action
+        cmd = batch.command
+        c["action"][rows] = cmd.action
+        c["wheel_mps"][rows] = cmd.wheel_mps
+        c["wheel_radps"][rows] = cmd.wheel_radps
+        c["linear_x"][rows] = cmd.linear_x
+        c["angular_z"][rows] = cmd.angular_z
+        c["state"][rows] = [_STATES.index(x) for x in batch.states]
+        c["fault"][rows] = [_FAULTS.index(x) for x in batch.faults]
+        c["pose"][rows] = poses
+        c["goal_distance_m"][rows] = batch.goal_distance_m
+        c["inference_s"][rows] = batch.inference_s
+        self.details.extend(batch.details)
+        self.n += k
 
     def column(self, name: str) -> npt.NDArray[Any]:
         """The first ``n`` rows of a column."""
@@ -1015,21 +1012,25 @@ class _OutputBag:
             data = raw
         self.writer.write(self.conns[topic], t_ns, data)
 
-    def command(self, t_ns: int, result: StepResult) -> None:
-        """Write the policy's commands for one scan, at the scan's recording time."""
-        cmd = result.command
+    def command(self, t_ns: int, batch: BatchResult, i: int) -> None:
+        """Write the policy's commands for scan ``i`` of a batch, at the scan's time."""
+        cmd = batch.command
         twist = self._twist(
-            linear=self._vector(x=float(cmd.linear_x), y=0.0, z=0.0),
-            angular=self._vector(x=0.0, y=0.0, z=float(cmd.angular_z)),
+            linear=self._vector(x=float(cmd.linear_x[i]), y=0.0, z=0.0),
+            angular=self._vector(x=0.0, y=0.0, z=float(cmd.angular_z[i])),
         )
         self.writer.write(self.cmd, t_ns, self.store.serialize_cdr(twist, TWIST))
         wheels = self._array(
             layout=self._layout(dim=[], data_offset=0),
-            data=np.asarray(cmd.wheel_radps, dtype=np.float64),
+            data=np.array(cmd.wheel_radps[i], dtype=np.float64),
         )
         self.writer.write(self.wheels, t_ns, self.store.serialize_cdr(wheels, FLOAT64_ARRAY))
         status = json.dumps(
-            {"state": result.state.value, "fault": result.fault.value, "detail": result.detail}
+            {
+                "state": batch.states[i].value,
+                "fault": batch.faults[i].value,
+                "detail": batch.details[i],
+            }
         )
         self.writer.write(
             self.status, t_ns, self.store.serialize_cdr(self._string(data=status), STRING)
@@ -1248,8 +1249,8 @@ def _replay_into(
         if topics.cmd is not None:
             wanted[topics.cmd.name] = topics.cmd.msgtype
         conns = [c for c in reader.connections if wanted.get(c.topic) == c.msgtype]
-        pose: tuple[float, float, float] | None = None
         odom_count = 0
+        bad_odom = 0
         cmd_ns: list[int] = []
         cmd_values: list[tuple[float, float]] = []
         scan_name = topics.scan.name
@@ -1257,6 +1258,12 @@ def _replay_into(
         deserialize = reader.deserialize
         ros1 = not reader.is2
         cmd_type = topics.cmd.msgtype if topics.cmd is not None else TWIST
+        nan3 = (math.nan, math.nan, math.nan)
+        pose, pose_s = nan3, math.nan  # the latest finite odometry, as the controller keeps it
+        # Scans of one geometry wait here and go to the controller as one batch.
+        pending: list[tuple[int, float, Any, tuple[float, float, float], float]] = []
+        pending_key: tuple[Any, ...] | None = None
+        outbox: list[tuple[Any, int, Any, int]] = []  # (connection, t_ns, raw, scan row or -1)
 
         def slow(conn: Any, raw: Any) -> Any:
             try:
@@ -1266,9 +1273,35 @@ def _replay_into(
                 logger.debug("cannot decode a %s on %s: %s", conn.msgtype, conn.topic, exc)
                 return None
 
+        def flush() -> None:
+            if pending and pending_key is not None:
+                a_min, a_inc, r_min, r_max, beams, frame = pending_key
+                ranges = np.stack([np.asarray(row[2].ranges) for row in pending])
+                poses = np.array([row[3] for row in pending], dtype=np.float64)
+                batch = controller.on_scan_batch(
+                    ranges,
+                    a_min,
+                    a_inc,
+                    r_min,
+                    r_max,
+                    np.array([row[0] for row in pending], dtype=np.int64) * 1e-9,
+                    poses,
+                    [row[4] for row in pending],
+                    frame_id=frame,
+                )
+                table.append_batch(
+                    [row[0] for row in pending], [row[1] for row in pending], beams, batch, poses
+                )
+                if out_bag is not None:
+                    for conn, t_ns, raw, i in outbox:
+                        out_bag.copy(conn.topic, conn.msgtype, t_ns, raw)
+                        if i >= 0:
+                            out_bag.command(t_ns, batch, i)
+                    outbox.clear()
+            pending.clear()
+
         for conn, t_ns, raw in reader.messages(connections=conns):
             topic = conn.topic
-            t_s = t_ns * 1e-9
             if topic == scan_name:
                 scan: Any = decode_scan(raw, ros1)
                 if scan is None:
@@ -1276,23 +1309,25 @@ def _replay_into(
                     if scan is None:
                         continue
                     stamp_s = _header_stamp_s(scan)
+                    frame = str(getattr(getattr(scan, "header", None), "frame_id", ""))
                 else:
-                    stamp_s = scan.stamp_s
-                if not have_odom:
-                    controller.update_odom(0.0, 0.0, 0.0, t_s)
-                    pose = (0.0, 0.0, 0.0)
-                result = controller.on_scan(scan, t_s)
-                table.append(
-                    t_ns,
-                    stamp_s,
-                    int(np.size(getattr(scan, "ranges", ()))),
-                    result,
-                    controller.pose if have_odom else pose,
-                    None,
+                    stamp_s, frame = scan.stamp_s, scan.frame_id
+                key = (
+                    scan.angle_min,
+                    scan.angle_increment,
+                    scan.range_min,
+                    scan.range_max,
+                    int(np.size(scan.ranges)),
+                    frame,
                 )
+                if key != pending_key or len(pending) >= REPLAY_BATCH:
+                    flush()
+                    pending_key = key
+                if not have_odom:  # a robot standing still at the origin, always fresh
+                    pose, pose_s = (0.0, 0.0, 0.0), t_ns * 1e-9
                 if out_bag is not None:
-                    out_bag.copy(topic, conn.msgtype, t_ns, raw)
-                    out_bag.command(t_ns, result)
+                    outbox.append((conn, t_ns, raw, len(pending)))
+                pending.append((t_ns, stamp_s, scan, pose, pose_s))
             elif topic == odom_name:
                 odom = decode_odom_pose(raw, ros1)
                 if odom is None:
@@ -1300,10 +1335,13 @@ def _replay_into(
                     if msg is None:
                         continue
                     odom = odom_pose(msg)
-                controller.update_odom(*odom, t_s)
                 odom_count += 1
+                if all(math.isfinite(v) for v in odom):
+                    pose, pose_s = odom, t_ns * 1e-9
+                else:
+                    bad_odom += 1
                 if out_bag is not None:
-                    out_bag.copy(topic, conn.msgtype, t_ns, raw)
+                    outbox.append((conn, t_ns, raw, -1))
             else:
                 cmd = decode_twist(raw, cmd_type, ros1)
                 if cmd is None:
@@ -1313,8 +1351,13 @@ def _replay_into(
                     cmd = twist_of(msg, cmd_type)
                 cmd_ns.append(t_ns)
                 cmd_values.append(cmd)
+        flush()
         if out_bag is not None:
             out_bag.close()
+    if bad_odom:
+        msg = f"ignored {bad_odom} odometry message(s) with a non-finite pose"
+        logger.warning(msg)
+        warnings.append(msg)
     for topic, count in undecodable.items():
         msg = f"skipped {count} message(s) on {topic} that could not be decoded (damaged data)"
         logger.warning(msg)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -140,3 +141,193 @@ def test_rate_warning() -> None:
 def test_yaw_from_quaternion() -> None:
     assert yaw_from_quaternion(0, 0, math.sin(0.4), math.cos(0.4)) == pytest.approx(0.8)
     assert yaw_from_quaternion(0, 0, 0, 1) == 0.0
+
+
+# --------------------------------------------------------------------------- on_scan_batch
+# Bag replay feeds scans in batches; the batch path must give exactly what on_scan gives.
+
+
+class WobblyPolicy:
+    """Deterministic: tanh of a fixed linear map of the state; NaN near obstacles, raises
+    in a band of goal bearings, saturates (actions beyond ±1) elsewhere."""
+
+    def __init__(self, seed: int = 0) -> None:
+        rng = np.random.default_rng(seed)
+        self.w = rng.normal(0.0, 2.0, size=(14, 2)).astype(np.float32)
+        self.calls = 0
+
+    def act(self, state: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        if state[4] < 0.05:
+            return np.array([np.nan, 0.0], dtype=np.float32)
+        if 0.30 < state[10] < 0.33:
+            raise RuntimeError("session died")
+        return np.asarray(1.2 * np.tanh(state @ self.w), dtype=np.float32)
+
+
+def batch_scenario(seed: int, n: int = 300, beams: int = 360) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    stamps = np.cumsum(rng.uniform(0.15, 0.25, n))
+    ranges = rng.uniform(0.05, 4.0, (n, beams)).astype(np.float32)
+    ranges[rng.random((n, beams)) < 0.2] = np.inf
+    ranges[rng.random((n, beams)) < 0.05] = np.nan
+    ranges[rng.random(n) < 0.04] = np.nan  # whole scans without a valid beam
+    poses = np.column_stack(
+        [
+            np.cumsum(rng.normal(0.0, 0.05, n)) + 0.5,
+            np.cumsum(rng.normal(0.0, 0.05, n)),
+            rng.uniform(-math.pi, math.pi, n),
+        ]
+    )
+    near = rng.random(n) < 0.05
+    poses[near, :2] = [1.05, 0.45]  # within the goal tolerance of (1.0, 0.5)
+    odom_stamps = stamps - rng.uniform(0.0, 0.1, n)
+    odom_stamps[rng.random(n) < 0.05] -= 1.0  # stale
+    poses[rng.random(n) < 0.3] = np.nan  # no new odometry before this scan
+    poses[:4] = np.nan  # none at all yet
+    return {"stamps": stamps, "ranges": ranges, "poses": poses, "odom_stamps": odom_stamps}
+
+
+def run_one_by_one(ctrl: Controller, sc: dict[str, np.ndarray]) -> list:
+    results = []
+    for i in range(sc["stamps"].size):
+        if np.isfinite(sc["poses"][i]).all():
+            ctrl.update_odom(*sc["poses"][i], sc["odom_stamps"][i])
+        results.append(
+            ctrl.on_scan(
+                Scan(0.0, 2 * math.pi / 360, 0.12, 3.5, sc["ranges"][i]), float(sc["stamps"][i])
+            )
+        )
+    return results
+
+
+def run_batches(ctrl: Controller, sc: dict[str, np.ndarray], cuts: list[int]) -> list:
+    results = []
+    bounds = [0, *cuts, sc["stamps"].size]
+    for a, b in itertools.pairwise(bounds):
+        batch = ctrl.on_scan_batch(
+            sc["ranges"][a:b],
+            0.0,
+            2 * math.pi / 360,
+            0.12,
+            3.5,
+            sc["stamps"][a:b],
+            sc["poses"][a:b],
+            sc["odom_stamps"][a:b],
+            frame_id="base_scan",
+        )
+        assert len(batch) == b - a
+        results.extend(batch.step(i) for i in range(len(batch)))
+    return results
+
+
+def assert_same_steps(seq: list, bat: list) -> None:
+    assert len(seq) == len(bat)
+    for i, (s, b) in enumerate(zip(seq, bat, strict=True)):
+        where = f"step {i}: {s.state} {s.fault} {s.detail!r} vs {b.state} {b.fault} {b.detail!r}"
+        assert (s.state, s.fault, s.detail, s.stamp_s) == (b.state, b.fault, b.detail, b.stamp_s), (
+            where
+        )
+        for name in ("action", "wheel_mps", "wheel_radps", "linear_x", "angular_z"):
+            assert np.array_equal(getattr(s.command, name), getattr(b.command, name)), where
+        assert (s.sectors is None) == (b.sectors is None), where
+        if s.sectors is not None:
+            assert np.array_equal(s.sectors.distances, b.sectors.distances), where
+            assert np.array_equal(s.sectors.blind, b.sectors.blind), where
+            assert bool(s.sectors.fault) == bool(b.sectors.fault), where
+        for name in ("obs", "raw_action"):
+            x, y = getattr(s, name), getattr(b, name)
+            assert (x is None) == (y is None), f"{where}: {name}"
+            if x is not None:
+                assert np.array_equal(x, y), f"{where}: {name} {x} vs {y}"
+        assert np.array_equal(s.goal_distance_m, b.goal_distance_m, equal_nan=True), where
+        assert (s.inference_s > 0) == (b.inference_s > 0), where
+
+
+def assert_same_controller_state(a: Controller, b: Controller) -> None:
+    assert np.array_equal(a.prev_action, b.prev_action)
+    assert (a.pose, a.odom_stamp_s, a.last_scan_s) == (b.pose, b.odom_stamp_s, b.last_scan_s)
+    assert (a.rate_warning, a._periods) == (b.rate_warning, b._periods)
+    assert a.last_result is not None and b.last_result is not None
+    assert_same_steps([a.last_result], [b.last_result])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_batch_equals_one_scan_at_a_time(seed: int) -> None:
+    sc = batch_scenario(seed)
+    seq_ctrl = Controller(WobblyPolicy(seed))
+    bat_ctrl = Controller(WobblyPolicy(seed))
+    for ctrl in (seq_ctrl, bat_ctrl):
+        ctrl.set_goal(1.0, 0.5)
+    seq = run_one_by_one(seq_ctrl, sc)
+    bat = run_batches(bat_ctrl, sc, cuts=[1, 37, 38, 150, 151 + seed])
+    assert_same_steps(seq, bat)
+    assert_same_controller_state(seq_ctrl, bat_ctrl)
+    kinds = {(s.state, s.fault) for s in seq}  # the scenario reaches every branch
+    assert kinds >= {
+        (ControllerState.RUNNING, Fault.NONE),
+        (ControllerState.GOAL_REACHED, Fault.NONE),
+        (ControllerState.FAULT, Fault.NO_ODOM),
+        (ControllerState.FAULT, Fault.ODOM_STALE),
+        (ControllerState.FAULT, Fault.SCAN_FAULT),
+        (ControllerState.FAULT, Fault.POLICY_ERROR),
+    }
+
+
+def test_batch_when_twist_limits_bind() -> None:
+    """A profile whose twist limits bind: the previous-action prediction is wrong at times
+    and the batch redoes those steps; results stay identical."""
+    import dataclasses
+
+    robot = dataclasses.replace(Contract().robot, max_linear_mps=0.1, max_angular_radps=1.0)
+    contract = Contract(robot=robot)
+    sc = batch_scenario(5)
+    seq_ctrl = Controller(WobblyPolicy(5), ControllerConfig(contract=contract))
+    bat_policy = WobblyPolicy(5)
+    bat_ctrl = Controller(bat_policy, ControllerConfig(contract=contract))
+    for ctrl in (seq_ctrl, bat_ctrl):
+        ctrl.set_goal(1.0, 0.5)
+    seq = run_one_by_one(seq_ctrl, sc)
+    bat = run_batches(bat_ctrl, sc, cuts=[100])
+    assert_same_steps(seq, bat)
+    assert_same_controller_state(seq_ctrl, bat_ctrl)
+    assert bat_policy.calls > seq_ctrl.policy.calls  # type: ignore[attr-defined]
+
+
+def test_batch_falls_back_to_one_by_one() -> None:
+    sc = batch_scenario(3, n=40)
+    cases: list[dict[str, object]] = [
+        {"accel_limit": True},
+        {"expected_frame": "laser"},
+    ]
+    for config in cases:
+        seq_ctrl = Controller(WobblyPolicy(3), ControllerConfig(**config))  # type: ignore[arg-type]
+        bat_ctrl = Controller(WobblyPolicy(3), ControllerConfig(**config))  # type: ignore[arg-type]
+        for ctrl in (seq_ctrl, bat_ctrl):
+            ctrl.set_goal(1.0, 0.5)
+        seq = run_one_by_one(seq_ctrl, sc)
+        bat = run_batches(bat_ctrl, sc, cuts=[20])
+        assert_same_steps(seq, bat)
+    # Geometry the contract refuses, NaN limits, no beams, no goal: same as one by one.
+    ctrl = Controller(WobblyPolicy(0))
+    ctrl.set_goal(1.0, 0.0)
+    narrow = ctrl.on_scan_batch(
+        np.ones((3, 90)),
+        -0.4,
+        math.radians(0.5),
+        0.1,
+        3.5,
+        [0.0, 0.2, 0.4],
+        np.zeros((3, 3)),
+        [0.0, 0.2, 0.4],
+    )
+    assert narrow.faults == [Fault.SCAN_GEOMETRY] * 3 and "no beam falls in" in narrow.details[0]
+    invalid = ctrl.on_scan_batch(np.ones((2, 360)), 0.0, 0.0175, math.nan, 3.5, [0.6, 0.8])
+    assert invalid.faults == [Fault.SCAN_INVALID] * 2 and not invalid.has_sectors.any()
+    empty = ctrl.on_scan_batch(np.ones((2, 0)), 0.0, 0.0175, 0.1, 3.5, [1.0, 1.2])
+    assert empty.faults == [Fault.SCAN_INVALID] * 2
+    ctrl.clear_goal()
+    idle = ctrl.on_scan_batch(np.ones((2, 360)), 0.0, 2 * math.pi / 360, 0.1, 3.5, [1.4, 1.6])
+    assert idle.states == [ControllerState.NO_GOAL] * 2
+    assert not idle.command.linear_x.any()
+    assert len(ctrl.on_scan_batch(np.ones((0, 360)), 0.0, 0.0175, 0.1, 3.5, [])) == 0
