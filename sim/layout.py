@@ -121,53 +121,69 @@ class Layout:
     def clear(self, radius: float) -> Bool:
         """Cells whose centre is at least ``radius`` from every obstacle and in known free space.
 
-        A robot of circumscribed radius ``radius`` centred anywhere in such a cell's centre
-        touches nothing. Cached per radius.
+        A robot of circumscribed radius ``radius`` centred at such a cell's centre touches
+        nothing. Polygon worlds are checked exactly per cell centre (each obstacle only
+        against the cells near it); map worlds dilate the blocked cells by ``radius``.
+        Cached per radius.
         """
         key = round(float(radius), 4)
         if key in self._clear_cache:
             return self._clear_cache[key]
-        free = self.free.copy()
-        # Unknown / occupied cells inflated by the radius (exact disk dilation on the grid).
-        blocked = ~free
-        r_cells = math.ceil(radius / self.grid_res + 0.5)
-        inflated = blocked.copy()
-        h, w = blocked.shape
-        padded = np.pad(blocked, r_cells, constant_values=True)
-        for dy in range(-r_cells, r_cells + 1):
-            for dx in range(-r_cells, r_cells + 1):
-                # distance from this cell's centre to the nearest point of the offset cell
-                ddx = max(abs(dx) - 0.5, 0.0) * self.grid_res
-                ddy = max(abs(dy) - 0.5, 0.0) * self.grid_res
-                if (dx or dy) and math.hypot(ddx, ddy) < radius:
-                    inflated |= padded[
-                        r_cells + dy : r_cells + dy + h, r_cells + dx : r_cells + dx + w
-                    ]
-        clear = ~inflated
         if self.polygons or len(self.circles):
-            centers = self.cell_centers().reshape(-1, 2)
-            idx = np.flatnonzero(clear.reshape(-1))
-            pts = centers[idx]
-            ok = np.ones(idx.size, dtype=bool)
-            if self.polygons:
-                edges = polygon_edges(self.polygons)
-                for start in range(0, idx.size, 4096):
-                    sl = slice(start, start + 4096)
-                    d = point_segment_distance(pts[sl], edges).min(axis=1)
-                    ok[sl] &= d >= radius
-                ok &= ~points_in_polygons(pts, self.polygons)
-            if len(self.circles):
-                c = self.circles
-                d = (
-                    np.hypot(pts[:, 0:1] - c[None, :, 0], pts[:, 1:2] - c[None, :, 1])
-                    - c[None, :, 2]
-                )
-                ok &= d.min(axis=1) >= radius
-            flat = clear.reshape(-1)
-            flat[idx[~ok]] = False
-            clear = flat.reshape(clear.shape)
+            clear = self.free.copy()
+            for poly in self.polygons:
+                self._stamp(clear, poly, None, radius)
+            for c in self.circles:
+                self._stamp(clear, None, c, radius)
+        else:
+            clear = ~dilate(~self.free, radius, self.grid_res)
         self._clear_cache[key] = clear
         return clear
+
+    def _stamp(self, mask: Bool, poly: F64 | None, circle: F64 | None, radius: float) -> None:
+        """Set False the cells whose centre is inside, or within ``radius`` of, one obstacle."""
+        if poly is not None:
+            lo = poly.min(axis=0) - radius
+            hi = poly.max(axis=0) + radius
+        else:
+            assert circle is not None
+            lo = circle[:2] - circle[2] - radius
+            hi = circle[:2] + circle[2] + radius
+        res = self.grid_res
+        ox, oy = self.grid_origin
+        h, w = mask.shape
+        c0 = max(math.floor((lo[0] - ox) / res), 0)
+        c1 = min(math.ceil((hi[0] - ox) / res) + 1, w)
+        r0 = max(math.floor((lo[1] - oy) / res), 0)
+        r1 = min(math.ceil((hi[1] - oy) / res) + 1, h)
+        if c1 <= c0 or r1 <= r0:
+            return
+        xs = ox + (np.arange(c0, c1) + 0.5) * res
+        ys = oy + (np.arange(r0, r1) + 0.5) * res
+        gx, gy = np.meshgrid(xs, ys)
+        pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+        if poly is not None:
+            near = point_segment_distance(pts, polygon_edges([poly])).min(axis=1) < radius
+            near |= points_in_polygons(pts, [poly])
+        else:
+            assert circle is not None
+            near = np.hypot(pts[:, 0] - circle[0], pts[:, 1] - circle[1]) < circle[2] + radius
+        mask[r0:r1, c0:c1] &= ~near.reshape(r1 - r0, c1 - c0)
+
+
+def dilate(blocked: Bool, radius: float, res: float) -> Bool:
+    """Cells whose centre is within ``radius`` of any blocked cell (cells are squares)."""
+    r_cells = math.ceil(radius / res + 0.5)
+    h, w = blocked.shape
+    out = blocked.copy()
+    padded = np.pad(blocked, r_cells, constant_values=True)
+    for dy in range(-r_cells, r_cells + 1):
+        for dx in range(-r_cells, r_cells + 1):
+            ddx = max(abs(dx) - 0.5, 0.0) * res
+            ddy = max(abs(dy) - 0.5, 0.0) * res
+            if (dx or dy) and math.hypot(ddx, ddy) < radius:
+                out |= padded[r_cells + dy : r_cells + dy + h, r_cells + dx : r_cells + dx + w]
+    return out
 
 
 def visible_edges(edges: F64, polys: list[F64], bounds: tuple[float, float, float, float]) -> F64:
@@ -221,13 +237,12 @@ def polygon_layout(
         grid_origin=(xmin, ymin),
         grid_res=grid_res,
     )
-    # free = not inside any obstacle
-    centers = layout.cell_centers().reshape(-1, 2)
-    inside = points_in_polygons(centers, polys)
-    if len(circ):
-        d = np.hypot(centers[:, 0:1] - circ[None, :, 0], centers[:, 1:2] - circ[None, :, 1])
-        inside |= (d < circ[None, :, 2]).any(axis=1)
-    layout.free = ~inside.reshape(h, w)
+    # free = cell centre not inside any obstacle
+    free = layout.free
+    for poly in polys:
+        layout._stamp(free, poly, None, 1e-12)
+    for c in circ:
+        layout._stamp(free, None, c, 1e-12)
     return layout
 
 

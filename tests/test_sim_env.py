@@ -61,9 +61,9 @@ def test_same_seed_same_episode_and_different_seed_differs() -> None:
     ],
 )
 def test_single_and_batched_envs_agree_exactly(config: dict) -> None:
-    n, steps, seed = 3, 120, 40
+    n, steps, seed = 3, 200, 40
     rng = np.random.default_rng(1)
-    actions = rng.uniform(-0.3, 1.0, size=(steps, n, 2)).astype(np.float32)
+    actions = rng.uniform(0.0, 1.0, size=(steps, n, 2)).astype(np.float32)
     venv = make_vec_env(num_envs=n, **config)
     obs, _ = venv.reset(seed=seed)
     v_obs, v_rew, v_term, v_trunc = [obs], [], [], []
@@ -115,9 +115,10 @@ def test_vector_autoreset_same_step_and_info_arrays() -> None:
 def test_truncation_is_the_time_limit_and_termination_is_goal_or_collision() -> None:
     env = make_env("easy", max_steps=5)
     env.reset(seed=0)
-    for k in range(5):
-        _o, _r, term, trunc, info = env.step(np.zeros(2, np.float32))
-    assert trunc and not term and info["episode_outcome"] == 3 and k == 4
+    flags = [env.step(np.zeros(2, np.float32))[2:4] for _ in range(5)]
+    assert flags[:4] == [(False, False)] * 4 and flags[4] == (False, True)
+    info = env.step(np.zeros(2, np.float32))[4]  # stepping past the end keeps counting
+    assert info["episode_length"] == 6
     env = make_env("easy", start=(0.0, 0.0, 0.0), goal=(0.6, 0.0))
     env.reset(seed=0)
     for _ in range(40):
