@@ -93,7 +93,8 @@ def report_lines(summary: dict[str, Any]) -> list[str]:
         f"{summary['goal']['source']}",
         f"  policy ran on {summary['n_policy_steps']} scans; states "
         + ", ".join(f"{k} {v}" for k, v in summary["states"].items() if v),
-        f"  faults {summary['n_faults']} {summary['faults'] or ''}; blind-sector rate "
+        f"  faults {summary['n_faults']}{' ' + str(summary['faults']) if summary['faults'] else ''}"
+        f"; blind-sector rate "
         f"{_fmt(summary['blind_sector_rate'])}",
         f"  inference p50 {_fmt(summary['inference_us']['p50'], '.1f')} us, p99 "
         f"{_fmt(summary['inference_us']['p99'], '.1f')} us",

@@ -1,0 +1,123 @@
+"""The repository's own example bag (tests/fixtures/example_bag, recorded from the simulator):
+its content, its generator, and replay on it, including a round trip that reproduces the
+recorded commands when the recording's own policy is replayed."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from replay_support import read_steps, recompute_summary, write_tiny_policy
+
+from mapless.runtime.replay import (
+    LASER_SCAN,
+    ODOMETRY,
+    TWIST,
+    ReplayOptions,
+    bag_topics,
+    open_bag,
+    replay_bag,
+    replay_bags,
+)
+
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
+EXAMPLE = FIXTURES / "example_bag"
+
+
+def example_goal(bag: Path = EXAMPLE) -> tuple[float, float]:
+    text = (bag / "metadata.yaml").read_text()
+    line = next(x for x in text.splitlines() if "mapless.goal:" in x)
+    x, y = line.split(":", 1)[1].split()
+    return float(x), float(y)
+
+
+def describe(bag: Path) -> dict[str, object]:
+    with open_bag(bag) as reader:
+        topics = {t.name: (t.msgtype, t.count) for t in bag_topics(reader)}
+        scan_conn = [c for c in reader.connections if c.topic == "/scan"]
+        first = next(iter(reader.messages(connections=scan_conn)))
+        scan = reader.deserialize(first[2], LASER_SCAN)
+    return {
+        "topics": topics,
+        "beams": len(scan.ranges),
+        "angle_min": scan.angle_min,
+        "frame": scan.header.frame_id,
+    }
+
+
+def test_shipped_example_bag_content() -> None:
+    info = describe(EXAMPLE)
+    assert info["topics"] == {
+        "/scan": (LASER_SCAN, 100),
+        "/odom": (ODOMETRY, 100),
+        "/cmd_vel": (TWIST, 100),
+    }
+    assert info["beams"] == 360 and info["angle_min"] == 0.0 and info["frame"] == "base_scan"
+    assert sum(p.stat().st_size for p in EXAMPLE.iterdir()) < 400_000  # small
+    assert (EXAMPLE / "example_bag.mcap").is_file()
+
+
+def test_generator_writes_the_same_kind_of_bag(tmp_path: Path) -> None:
+    sys.path.insert(0, str(FIXTURES))
+    try:
+        from make_example_bag import make_example_bag
+    finally:
+        sys.path.remove(str(FIXTURES))
+    bag = make_example_bag(tmp_path / "regenerated", steps=30)
+    info = describe(bag)
+    shipped = describe(EXAMPLE)
+    assert {k: v[0] for k, v in info["topics"].items()} == {  # type: ignore[union-attr]
+        k: v[0]
+        for k, v in shipped["topics"].items()  # type: ignore[union-attr]
+    }
+    assert (info["beams"], info["angle_min"], info["frame"]) == (
+        shipped["beams"],
+        shipped["angle_min"],
+        shipped["frame"],
+    )
+    assert example_goal(bag) == pytest.approx(example_goal(EXAMPLE))
+
+
+def test_replay_example_bag_with_onnx_policy(tmp_path: Path) -> None:
+    model = write_tiny_policy(tmp_path / "tiny.onnx")
+    result = replay_bags([EXAMPLE], model, tmp_path / "out")
+    summary = result["bags"][0]
+    out = tmp_path / "out"
+    for name in ("steps.csv", "summary.json", "sectors.png", "commands.png", "trajectory.png"):
+        assert (out / name).stat().st_size > 0
+    assert json.loads((out / "summary.json").read_text())["n_scans"] == 100
+    again = recompute_summary(read_steps(out / "steps.csv"))
+    assert summary["n_policy_steps"] == again["n_policy_steps"] > 90
+    assert summary["agreement"]["n"] == again["agreement_n"]
+    assert summary["goal"]["source"].startswith("end of recording")
+
+
+class Heuristic:
+    """The simulator's goal-seeking heuristic that drove the recording, as a replay policy."""
+
+    def __init__(self) -> None:
+        from mapless.sim.policies import goal_seeking_policy
+
+        self.act_fn = goal_seeking_policy()
+
+    def act(self, state: np.ndarray) -> np.ndarray:
+        return np.asarray(self.act_fn(state), dtype=np.float32)
+
+
+def test_replaying_the_recording_policy_reproduces_its_commands(tmp_path: Path) -> None:
+    """Scan → state in replay equals the simulator's (the same contract), and recorded commands
+    are aligned to the right scans: the heuristic's replayed commands match its recorded ones."""
+    summary = replay_bag(
+        EXAMPLE,
+        Heuristic(),
+        tmp_path / "out",
+        ReplayOptions(goal=example_goal(), plots=False, write_bag=False),
+    )
+    agreement = summary["agreement"]
+    assert summary["n_policy_steps"] >= 95 and agreement["n"] >= 95
+    assert agreement["angular_mae"] < 1e-6 and agreement["linear_mae"] < 1e-6
+    assert agreement["angular_sign_agreement"] == 1.0
+    assert agreement["angular_correlation"] > 0.999999
