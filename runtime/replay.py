@@ -961,6 +961,27 @@ def write_plots(table: StepTable, out: Path, title: str) -> list[str]:
 # --------------------------------------------------------------------------- output bag
 
 
+_CDR_LE = b"\x00\x01\x00\x00"  # plain CDR, little endian
+
+
+def cdr_twist(linear_x: float, angular_z: float) -> bytes:
+    """A geometry_msgs/Twist serialized as ROS 2 CDR (what rosbags' serialize_cdr gives)."""
+    return _CDR_LE + _TWIST.pack(linear_x, 0.0, 0.0, 0.0, 0.0, angular_z)
+
+
+def cdr_float64_array(values: Sequence[float]) -> bytes:
+    """A std_msgs/Float64MultiArray with an empty layout, serialized as ROS 2 CDR."""
+    n = len(values)
+    # dim: empty sequence, data_offset 0, data: count, pad to 8, doubles
+    return _CDR_LE + struct.pack(f"<III4x{n}d", 0, 0, n, *values)
+
+
+def cdr_string(text: str) -> bytes:
+    """A std_msgs/String serialized as ROS 2 CDR."""
+    data = text.encode("utf-8") + b"\x00"
+    return _CDR_LE + _U32.pack(len(data)) + data
+
+
 def _to_store(msg: Any, store: Any) -> Any:
     """A decoded message rebuilt with ``store``'s classes (ROS 1 Header has ``seq``, ROS 2 not)."""
     msgtype = getattr(msg, "__msgtype__", None)
@@ -996,12 +1017,6 @@ class _OutputBag:
         self.cmd = add(POLICY_TOPICS["cmd_vel"], TWIST, typestore=self.store)
         self.wheels = add(POLICY_TOPICS["wheels"], FLOAT64_ARRAY, typestore=self.store)
         self.status = add(POLICY_TOPICS["status"], STRING, typestore=self.store)
-        types = self.store.types
-        self._twist = types[TWIST]
-        self._vector = types["geometry_msgs/msg/Vector3"]
-        self._array = types[FLOAT64_ARRAY]
-        self._layout = types["std_msgs/msg/MultiArrayLayout"]
-        self._string = types[STRING]
 
     def copy(self, topic: str, msgtype: str, t_ns: int, raw: bytes | memoryview) -> None:
         """Write an original message; ROS 1 messages are re-serialized as ROS 2 CDR."""
@@ -1015,16 +1030,10 @@ class _OutputBag:
     def command(self, t_ns: int, batch: BatchResult, i: int) -> None:
         """Write the policy's commands for scan ``i`` of a batch, at the scan's time."""
         cmd = batch.command
-        twist = self._twist(
-            linear=self._vector(x=float(cmd.linear_x[i]), y=0.0, z=0.0),
-            angular=self._vector(x=0.0, y=0.0, z=float(cmd.angular_z[i])),
-        )
-        self.writer.write(self.cmd, t_ns, self.store.serialize_cdr(twist, TWIST))
-        wheels = self._array(
-            layout=self._layout(dim=[], data_offset=0),
-            data=np.array(cmd.wheel_radps[i], dtype=np.float64),
-        )
-        self.writer.write(self.wheels, t_ns, self.store.serialize_cdr(wheels, FLOAT64_ARRAY))
+        write = self.writer.write
+        write(self.cmd, t_ns, cdr_twist(float(cmd.linear_x[i]), float(cmd.angular_z[i])))
+        left, right = cmd.wheel_radps[i].tolist()
+        write(self.wheels, t_ns, cdr_float64_array((left, right)))
         status = json.dumps(
             {
                 "state": batch.states[i].value,
@@ -1032,9 +1041,7 @@ class _OutputBag:
                 "detail": batch.details[i],
             }
         )
-        self.writer.write(
-            self.status, t_ns, self.store.serialize_cdr(self._string(data=status), STRING)
-        )
+        write(self.status, t_ns, cdr_string(status))
 
     def close(self) -> None:
         self.writer.close()

@@ -95,3 +95,22 @@ def test_unexpected_bytes_give_none() -> None:
     assert decode_twist(b"\x00\x01\x00\x00" + bytes(20), TWIST, False) is None
     assert decode_twist(b"\x00\x01\x00\x00" + bytes(48), TWIST, False) == (0.0, 0.0)
     assert not math.isnan(decode_twist(bytes(48), TWIST, True)[0])  # type: ignore[index]
+
+
+def test_command_serializers_match_rosbags() -> None:
+    from mapless.runtime.replay import cdr_float64_array, cdr_string, cdr_twist
+
+    store = typestore()
+    twist = store.deserialize_cdr(cdr_twist(0.125, -1.5), TWIST)
+    assert (twist.linear.x, twist.linear.y, twist.angular.z) == (0.125, 0.0, -1.5)
+    assert cdr_twist(0.125, -1.5) == bytes(store.serialize_cdr(twist, TWIST))
+    array = store.deserialize_cdr(cdr_float64_array((2.5, -7.0)), "std_msgs/msg/Float64MultiArray")
+    assert array.data.tolist() == [2.5, -7.0] and array.layout.dim == []
+    assert array.layout.data_offset == 0
+    assert cdr_float64_array((2.5, -7.0)) == bytes(
+        store.serialize_cdr(array, "std_msgs/msg/Float64MultiArray")
+    )
+    for text in ("", "a", '{"state": "fault", "detail": "größer"}'):
+        msg = store.deserialize_cdr(cdr_string(text), "std_msgs/msg/String")
+        assert msg.data == text
+        assert cdr_string(text) == bytes(store.serialize_cdr(msg, "std_msgs/msg/String"))
