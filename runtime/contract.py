@@ -329,12 +329,14 @@ def _sectors_one(
         covered = np.minimum(np.minimum.reduceat(g, layout.starts), max_r)
         covered_blind: npt.NDArray[np.bool_] | None = None
     else:
-        d = np.minimum(g, max_r)
-        d[~valid] = _INF32  # the "no reading" marker, before the reduction
+        d = np.minimum(g, max_r)  # +inf ("no return") already reads max_r
+        bad = ~valid
         infinite = np.isinf(g)
         if np.count_nonzero(infinite):
-            d[infinite & (g > 0)] = max_r  # "no return": nothing within range
-            d[infinite & (g < 0)] = min(lo, max_r)  # "too close to measure"
+            bad &= ~infinite  # ±inf are readings, not invalid ones
+            # -inf ("too close to measure") reads min(range_min, max_range)
+            np.maximum(d, lo if lo < max_r else max_r, out=d, where=infinite)
+        d[bad] = _INF32  # the "no reading" marker, before the reduction
         covered = np.minimum.reduceat(d, layout.starts)
         covered_blind = covered == _INF32
         covered[covered_blind] = max_r
