@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import json
 import logging
 import math
@@ -113,6 +114,7 @@ def _rosbags() -> Any:
     return highlevel, rosbag2, typesys
 
 
+@functools.lru_cache(maxsize=1)
 def _typestore() -> Any:
     _, _, typesys = _rosbags()
     return typesys.get_typestore(typesys.Stores.ROS2_HUMBLE)
@@ -394,8 +396,8 @@ def _header_stamp_s(msg: Any) -> float:
 # rosbags on every real recording.
 
 _U32 = struct.Struct("<I")
-_STAMP = struct.Struct("<iI")
-_SCAN_FIELDS = struct.Struct("<7f")
+_HEADER = struct.Struct("<iII")  # stamp sec, nanosec, frame_id size
+_SCAN_FIELDS = struct.Struct("<7fI")  # angle_min ... range_max, ranges count
 _POSE = struct.Struct("<7d")
 _TWIST = struct.Struct("<6d")
 
@@ -414,75 +416,76 @@ class DecodedScan:
     stamp_s: float
 
 
-def _string_end(buf: memoryview, pos: int, ros1: bool) -> tuple[str, int]:
-    """A serialized string at ``pos``: (text, position after it)."""
-    (n,) = _U32.unpack_from(buf, pos)
-    pos += 4
-    if n > len(buf) - pos:
-        raise struct.error("string runs past the end")
-    text = bytes(buf[pos : pos + (n if ros1 else max(n - 1, 0))]).decode("utf-8", "replace")
-    return text, pos + n
-
-
-def _header(buf: memoryview, ros1: bool) -> tuple[float, str, int]:
-    """std_msgs/Header at the start: (stamp seconds, frame_id, position after it)."""
-    pos = 4 if ros1 else 0  # ROS 1 headers start with a uint32 seq
-    sec, nsec = _STAMP.unpack_from(buf, pos)
-    frame, pos = _string_end(buf, pos + 8, ros1)
-    return sec + 1e-9 * nsec, frame, pos
-
-
-def _body(raw: bytes | memoryview, ros1: bool) -> memoryview | None:
-    """The serialized fields: all of a ROS 1 message, after the 4-byte CDR header for ROS 2
-    (alignment is relative to there); None for anything but little-endian plain CDR."""
-    buf = memoryview(raw)
+def _start(raw: bytes | memoryview, ros1: bool) -> int:
+    """Offset of the first field: 0 for ROS 1, 4 after the CDR header for ROS 2 (alignment
+    is relative to it); -1 for anything but little-endian plain CDR."""
     if ros1:
-        return buf
-    if len(buf) < 4 or buf[0] != 0 or buf[1] != 1:
-        return None
-    return buf[4:]
+        return 0
+    if len(raw) < 4 or raw[0] != 0 or raw[1] != 1:
+        return -1
+    return 4
 
 
-def _align(pos: int, size: int, ros1: bool) -> int:
-    return pos if ros1 else (pos + size - 1) & ~(size - 1)
+def _header_end(raw: bytes | memoryview, base: int, ros1: bool) -> tuple[float, int, int]:
+    """std_msgs/Header at ``base``: (stamp seconds, start of the frame_id text, offset after
+    the header). The string's size field counts a trailing NUL in ROS 2, none in ROS 1."""
+    pos = base + 4 if ros1 else base  # ROS 1 headers start with a uint32 seq
+    sec, nsec, n = _HEADER.unpack_from(raw, pos)
+    text = pos + 12
+    end = text + n
+    if end > len(raw):
+        raise struct.error("frame_id runs past the end")
+    return sec + 1e-9 * nsec, text, end
+
+
+def _aligned(pos: int, base: int, size: int, ros1: bool) -> int:
+    return pos if ros1 else base + ((pos - base + size - 1) & -size)
+
+
+def _trailing_ok(raw: bytes | memoryview, end: int, pad: int) -> bool:
+    """The message ends at ``end`` (CDR may pad the last field up to ``pad`` bytes)."""
+    return end <= len(raw) <= end + pad
 
 
 def decode_scan(raw: bytes | memoryview, ros1: bool) -> DecodedScan | None:
     """A serialized sensor_msgs/LaserScan, or None when it is not in the expected layout."""
-    buf = _body(raw, ros1)
-    if buf is None:
+    base = _start(raw, ros1)
+    if base < 0:
         return None
     try:
-        stamp, frame, pos = _header(buf, ros1)
-        pos = _align(pos, 4, ros1)
-        a_min, a_max, a_inc, _, _, r_min, r_max = _SCAN_FIELDS.unpack_from(buf, pos)
+        stamp, text, pos = _header_end(raw, base, ros1)
+        frame = bytes(raw[text : pos if ros1 else max(pos - 1, text)]).decode("utf-8", "replace")
+        pos = _aligned(pos, base, 4, ros1)
+        a_min, a_max, a_inc, _, _, r_min, r_max, count = _SCAN_FIELDS.unpack_from(raw, pos)
         pos += _SCAN_FIELDS.size
-        (count,) = _U32.unpack_from(buf, pos)
-        pos += 4
-        if 4 * count > len(buf) - pos:
+        if 4 * count > len(raw) - pos:
             return None
-        ranges = np.frombuffer(buf, dtype="<f4", count=count, offset=pos)
-        (n_int,) = _U32.unpack_from(buf, pos + 4 * count)
-        end = pos + 4 * count + 4 + 4 * n_int
-        if end > len(buf) or len(buf) - end > 3:  # CDR may pad the end to 4 bytes
+        ranges = np.frombuffer(raw, dtype="<f4", count=count, offset=pos)
+        pos += 4 * count
+        (n_int,) = _U32.unpack_from(raw, pos)
+        if not _trailing_ok(raw, pos + 4 + 4 * n_int, 3):
             return None
     except struct.error:
         return None
     return DecodedScan(a_min, a_max, a_inc, r_min, r_max, ranges, frame, stamp)
 
 
+#: nav_msgs/Odometry after child_frame_id: pose 7 + 36 doubles, twist 6 + 36 doubles.
+_ODOM_TAIL = 8 * (7 + 36 + 6 + 36)
+
+
 def decode_odom_pose(raw: bytes | memoryview, ros1: bool) -> tuple[float, float, float] | None:
     """x, y, yaw of a serialized nav_msgs/Odometry, or None when not in the expected layout."""
-    buf = _body(raw, ros1)
-    if buf is None:
+    base = _start(raw, ros1)
+    if base < 0:
         return None
     try:
-        _, _, pos = _header(buf, ros1)
-        _, pos = _string_end(buf, _align(pos, 4, ros1), ros1)  # child_frame_id
-        pos = _align(pos, 8, ros1)
-        x, y, _, qx, qy, qz, qw = _POSE.unpack_from(buf, pos)
-        # Odometry = header, child frame, 7 + 36 doubles of pose, 6 + 36 of twist.
-        if len(buf) - (pos + 8 * (7 + 36 + 6 + 36)) not in (0, 1, 2, 3, 4, 5, 6, 7):
+        _, _, pos = _header_end(raw, base, ros1)
+        pos = _aligned(pos, base, 4, ros1)
+        (n,) = _U32.unpack_from(raw, pos)  # child_frame_id
+        pos = _aligned(pos + 4 + n, base, 8, ros1)
+        x, y, _, qx, qy, qz, qw = _POSE.unpack_from(raw, pos)
+        if not _trailing_ok(raw, pos + _ODOM_TAIL, 7):
             return None
     except struct.error:
         return None
@@ -491,16 +494,16 @@ def decode_odom_pose(raw: bytes | memoryview, ros1: bool) -> tuple[float, float,
 
 def decode_twist(raw: bytes | memoryview, msgtype: str, ros1: bool) -> tuple[float, float] | None:
     """linear.x, angular.z of a serialized Twist or TwistStamped, or None."""
-    buf = _body(raw, ros1)
-    if buf is None:
+    base = _start(raw, ros1)
+    if base < 0:
         return None
     try:
-        pos = 0
+        pos = base
         if msgtype == TWIST_STAMPED:
-            _, _, pos = _header(buf, ros1)
-            pos = _align(pos, 8, ros1)
-        values = _TWIST.unpack_from(buf, pos)
-        if len(buf) - (pos + _TWIST.size) not in (0, 1, 2, 3, 4, 5, 6, 7):
+            _, _, pos = _header_end(raw, base, ros1)
+            pos = _aligned(pos, base, 8, ros1)
+        values = _TWIST.unpack_from(raw, pos)
+        if not _trailing_ok(raw, pos + _TWIST.size, 7):
             return None
     except struct.error:
         return None
