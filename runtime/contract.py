@@ -486,9 +486,12 @@ class Contract:
             robot=RobotProfile.from_dict(dict(data["robot"])),
         )
 
-    @property
+    @functools.cached_property
     def fingerprint(self) -> str:
-        """sha256 (first 16 hex digits) of the canonical JSON of :meth:`to_dict`."""
+        """sha256 (first 16 hex digits) of the canonical JSON of :meth:`to_dict`.
+
+        Computed once per (immutable) contract: the node puts it in every status message.
+        """
         return fingerprint_of(self.to_dict())
 
     def diff(self, other: dict[str, Any]) -> list[str]:
