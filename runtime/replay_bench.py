@@ -7,7 +7,8 @@ LaserScans at 5 Hz with odometry and recorded cmd_vel at the same rate, then mea
 * ``read_decode``: reading and decoding the scans;
 * ``replay_core``: :func:`~mapless.runtime.replay.replay_bag` writing steps.csv and
   summary.json (no plots, no output bag);
-* ``replay_full``: the same with every output (MCAP bag and PNG plots).
+* ``replay_bag``: the same plus the MCAP output bag;
+* ``replay_full``: every output (MCAP bag and PNG plots).
 
 Each is reported as scans/s (bag scans divided by wall time). The policy is the shipped
 ``train/pretrained/policy.onnx`` unless ``--model`` names another; without either, a numpy
@@ -164,6 +165,7 @@ def run_bench(
             "read_raw": [],
             "read_decode": [],
             "replay_core": [],
+            "replay_bag": [],
             "replay_full": [],
         }
         msgs_per_s: list[float] = []
@@ -184,11 +186,17 @@ def run_bench(
             results["replay_core"].append(n_scans / (time.perf_counter() - t0))
             assert summary["n_scans"] == n_scans
             t0 = time.perf_counter()
+            replay_bag(
+                bag, policy, work / f"bag{r}", ReplayOptions(plots=False, goal=(5.0, 0.0)), contract
+            )
+            results["replay_bag"].append(n_scans / (time.perf_counter() - t0))
+            t0 = time.perf_counter()
             replay_bag(bag, policy, work / f"full{r}", ReplayOptions(goal=(5.0, 0.0)), contract)
             results["replay_full"].append(n_scans / (time.perf_counter() - t0))
         return {
             "benchmark": "replay",
-            "command": f"mapless bench replay --scans {n_scans}",
+            "command": f"mapless bench replay --scans {n_scans} --repeats {repeats}"
+            + (f" --model {model}" if model is not None else ""),
             "scans": n_scans,
             "beams": beams,
             "messages_in_bag": n_scans * 3,
@@ -241,8 +249,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"  rosbags raw read     {result['rosbags_raw_messages_per_s_best']:>10,.0f} msgs/s")
     for key, label in (
         ("read_raw", "rosbags raw read"),
-        ("read_decode", "read + decode scans"),
+        ("read_decode", "read + rosbags decode"),
         ("replay_core", "replay (csv+json)"),
+        ("replay_bag", "replay (+MCAP bag)"),
         ("replay_full", "replay (all outputs)"),
     ):
         print(f"  {label:<20} {best[key]:>10,.0f} scans/s")
