@@ -141,3 +141,20 @@ def test_eval_cli_and_bench_on_toy(tmp_path: Path, capsys: pytest.CaptureFixture
     result = json.loads((tmp_path / "b.json").read_text())
     assert result["throughput"]["updates"] == 2
     assert result["throughput"]["env_steps_per_s_incl_updates"] > 0
+
+
+def test_experiment_runs_subprocesses_and_writes_report(tmp_path: Path) -> None:
+    parser = argparse.ArgumentParser()
+    experiment.configure(parser)
+    docs = tmp_path / "docs" / "results.md"
+    args = parser.parse_args(
+        ["paper", "--scenario", "toy", "--seeds", "1", "--total-steps", "1500",
+         "--time-budget", "60", "--eval-every", "2", "--jobs", "2",
+         "--out-dir", str(tmp_path / "runs"), "--docs", str(docs),
+         "--figures", str(tmp_path / "docs" / "figures")]
+    )  # fmt: skip
+    assert experiment.run(args) == 0
+    text = docs.read_text()
+    assert "| **vanilla**" in text and "| **residual**" in text
+    assert (tmp_path / "docs" / "figures" / "fig6_accuracy.png").is_file()
+    assert (tmp_path / "runs" / "residual-s1" / "summary.json").is_file()

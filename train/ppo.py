@@ -64,8 +64,8 @@ class PPOConfig:
         adam_eps: Adam epsilon.
     """
 
-    num_envs: int = 32
-    num_steps: int = 128
+    num_envs: int = 64
+    num_steps: int = 64
     learning_rate: float = 3e-4
     anneal_lr: bool = True
     gamma: float = 0.99
