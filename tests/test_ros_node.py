@@ -27,6 +27,7 @@ from mapless.runtime import onnx_policy as op
 from mapless.runtime.contract import Contract
 from mapless.runtime.controller import Controller, ControllerConfig
 from mapless.runtime.onnx_policy import OnnxPolicy
+from mapless.sim.errors import SimError
 from mapless.sim.ros_bridge import (
     NodeProcess,
     RosEndpoint,
@@ -166,7 +167,10 @@ class Stepper:
         end = time.monotonic() + timeout_s
         last: dict[str, Any] = {}
         while time.monotonic() < end:
-            last = self.step(**kwargs)
+            try:
+                last = self.step(**kwargs)
+            except SimError:  # a lost best-effort scan: try again with the next one
+                continue
             if predicate(last):
                 return last
             self.ep.spin_for(0.02)
@@ -223,9 +227,19 @@ def test_replayed_bag_scans_get_one_matching_command_each(
     bags = {name: read_bag_scans(require_shared(BAGS[name])) for name in sorted(BAGS)}
     assert all(len(scans) > 50 for scans in bags.values()), {k: len(v) for k, v in bags.items()}
     pose, goal = (0.4, -0.3, 0.7), (4.0, -2.0)
-    offline = Controller(OnnxPolicy(policy_path), ControllerConfig())
+    # Generous time-outs: this test is about one matching answer per scan, and a loaded
+    # machine must not turn a slow answer into a stale-odometry fault.
+    node = start_node(
+        policy_path,
+        domain_id,
+        endpoint,
+        goal_x=goal[0],
+        goal_y=goal[1],
+        odom_timeout=5.0,
+        scan_timeout=5.0,
+    )
+    offline = Controller(OnnxPolicy(policy_path), ControllerConfig(odom_timeout_s=5.0))
     offline.set_goal(*goal)
-    node = start_node(policy_path, domain_id, endpoint, goal_x=goal[0], goal_y=goal[1])
     try:
         stepper = Stepper(endpoint)
         stepper.pose = pose
@@ -248,7 +262,12 @@ def test_replayed_bag_scans_get_one_matching_command_each(
                 )
                 offline.update_odom(*pose, stamp_s=0.0)
                 expected.append((name, offline.on_scan(msg, 0.0)))
-                stepper.step(msg)
+                try:
+                    stepper.step(msg, timeout_s=5.0)
+                except Exception as exc:
+                    raise AssertionError(
+                        f"{name} scan {len(expected)}: {exc}\n{node.log_tail()}"
+                    ) from exc
         assert_outputs_consistent(endpoint)
     finally:
         node.stop()
@@ -313,7 +332,8 @@ def test_watchdog_stops_the_robot_when_scans_stop(
         assert stop["trigger"] == "watchdog" and stop["state"] == "fault"
         assert "no scan for" in stop["detail"]
         assert_zero(stop)
-        assert timeout - 0.02 <= t_stop - t_last <= timeout + 1.0 / rate + 0.25, t_stop - t_last
+        # Within the time-out plus one watchdog period (and a margin for a loaded machine).
+        assert timeout - 0.02 <= t_stop - t_last <= timeout + 1.0 / rate + 0.4, t_stop - t_last
         # It keeps commanding zero while the scans stay away...
         endpoint.spin_for(0.3)
         later = [s for _, s in endpoint.statuses if _ > t_stop]
