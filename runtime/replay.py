@@ -243,6 +243,18 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
     )
 
 
+def _writer_errors() -> tuple[type[BaseException], ...]:
+    _, rosbag2, _ = _rosbags()
+    return (rosbag2.WriterError,)
+
+
+def _write_error(where: Path, exc: BaseException) -> MaplessRuntimeError:
+    text = getattr(exc, "strerror", None) or str(exc)
+    return MaplessRuntimeError(
+        f"cannot write the output bag in {str(where)!r}: {type(exc).__name__}: {text}"
+    )
+
+
 @contextlib.contextmanager
 def open_bag(path: str | os.PathLike[str]) -> Iterator[Any]:
     """Open a bag with rosbags' AnyReader (ROS 2 Humble types for bags without definitions).
@@ -643,20 +655,27 @@ def csv_columns() -> list[str]:
     ]
 
 
+#: steps.csv is formatted this many rows at a time (bounded memory for long bags).
+CSV_CHUNK = 8192
+
+
 def write_steps_csv(table: StepTable, path: Path) -> None:
-    """Write ``steps.csv``: one row per scan, columns :func:`csv_columns`."""
+    """Write ``steps.csv``: one row per scan, columns :func:`csv_columns`.
+
+    Floats derived from float32 values (sectors, state, raw action) keep 6-7 significant
+    digits; commands and poses 9; missing values are ``nan``.
+    """
     n = table.n
     c = table.column
     t0 = int(c("bag_time_ns")[0]) if n else 0
-    numeric = [
-        ("%d", np.arange(n)[:, None]),
-        ("%d", c("bag_time_ns")[:, None]),
+    # (format, column getter) in csv_columns() order, after step and bag_time_ns.
+    numeric: list[tuple[str, npt.NDArray[Any]]] = [
         ("%.6f", ((c("bag_time_ns") - t0) * 1e-9)[:, None]),
         ("%.6f", c("header_stamp_s")[:, None]),
         ("%d", c("n_beams")[:, None]),
         ("%.6g", c("sectors")),
-        ("%d", c("blind").astype(np.int64)),
-        ("%d", c("scan_fault").astype(np.int64)[:, None]),
+        ("%d", c("blind")),
+        ("%d", c("scan_fault")[:, None]),
         ("%.7g", c("obs")),
         ("%.7g", c("raw_action")),
         ("%.9g", c("action")),
@@ -665,7 +684,7 @@ def write_steps_csv(table: StepTable, path: Path) -> None:
         ("%.9g", c("linear_x")[:, None]),
         ("%.9g", c("angular_z")[:, None]),
     ]
-    tail = [
+    tail: list[tuple[str, npt.NDArray[Any]]] = [
         ("%.9g", c("pose")),
         ("%.6g", c("goal_distance_m")[:, None]),
         ("%.9g", c("recorded")),
@@ -673,21 +692,22 @@ def write_steps_csv(table: StepTable, path: Path) -> None:
     ]
     head_fmt = ",".join(",".join([f] * a.shape[1]) for f, a in numeric)
     tail_fmt = ",".join(",".join([f] * a.shape[1]) for f, a in tail)
-    row_fmt = head_fmt + ",%s,%s," + tail_fmt + "\n"
-    head_rows = np.hstack([a.astype(np.float64) for _, a in numeric]).tolist() if n else []
-    tail_rows = np.hstack([a.astype(np.float64) for _, a in tail]).tolist() if n else []
-    # %d needs ints; the float64 hstack keeps exact integers below 2**53, but bag times in ns
-    # (~1.7e18) do not fit, so the first two columns are formatted separately.
-    times = c("bag_time_ns").tolist()
+    # step and bag time (ns, beyond float64's exact integers) are formatted from ints.
+    row_fmt = "%d,%d," + head_fmt + ",%s,%s," + tail_fmt + "\n"
     states = table.states()
     faults = table.faults()
     with path.open("w", encoding="utf-8", newline="") as f:
         f.write(",".join(csv_columns()) + "\n")
-        fmt_rest = row_fmt.split(",", 2)[2]
-        for i in range(n):
-            head = head_rows[i]
+        for a in range(0, n, CSV_CHUNK):
+            b = min(a + CSV_CHUNK, n)
+            heads = np.hstack([x[a:b].astype(np.float64) for _, x in numeric]).tolist()
+            tails = np.hstack([x[a:b].astype(np.float64) for _, x in tail]).tolist()
+            times = c("bag_time_ns")[a:b].tolist()
             f.write(
-                f"{i},{times[i]}," + fmt_rest % (*head[2:], states[i], faults[i], *tail_rows[i])
+                "".join(
+                    row_fmt % (a + k, times[k], *heads[k], states[a + k], faults[a + k], *tails[k])
+                    for k in range(b - a)
+                )
             )
 
 
@@ -1127,9 +1147,14 @@ def _prepare_out_dir(out_dir: Path, overwrite: bool) -> Path:
                 f"output folder {str(out_dir)!r} exists and is not empty; choose another --out "
                 "or pass --force to replace it"
             )
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_dir.parent / f".{out_dir.name}.partial-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
+    try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        tmp.mkdir()
+    except OSError as exc:
+        raise MaplessRuntimeError(
+            f"cannot create the output folder next to {str(out_dir)!r}: {exc.strerror or exc}"
+        ) from None
     return tmp
 
 
@@ -1175,6 +1200,11 @@ def replay_bag(
     try:
         summary = _replay_into(bag_path, model, policy, tmp, opts, contract)
         _commit_out_dir(tmp, out)
+    except OSError as exc:  # reading errors became MaplessRuntimeError inside open_bag
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise MaplessRuntimeError(
+            f"cannot write the replay output to {str(out)!r}: {exc.strerror or exc}"
+        ) from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -1251,7 +1281,11 @@ def _replay_into(
         controller.set_goal(*goal)
 
         table = StepTable(capacity=max(16, topics.scan.count))
-        out_bag = _OutputBag(tmp / "replay_bag", reader, topics) if opts.write_bag else None
+        write_errors: tuple[type[BaseException], ...] = (OSError, *_writer_errors())
+        try:
+            out_bag = _OutputBag(tmp / "replay_bag", reader, topics) if opts.write_bag else None
+        except write_errors as exc:
+            raise _write_error(tmp, exc) from None
         undecodable: dict[str, int] = {}
         wanted = {topics.scan.name: LASER_SCAN}
         if topics.odom is not None:
@@ -1303,10 +1337,13 @@ def _replay_into(
                     [row[0] for row in pending], [row[1] for row in pending], beams, batch, poses
                 )
                 if out_bag is not None:
-                    for conn, t_ns, raw, i in outbox:
-                        out_bag.copy(conn.topic, conn.msgtype, t_ns, raw)
-                        if i >= 0:
-                            out_bag.command(t_ns, batch, i)
+                    try:
+                        for conn, t_ns, raw, i in outbox:
+                            out_bag.copy(conn.topic, conn.msgtype, t_ns, raw)
+                            if i >= 0:
+                                out_bag.command(t_ns, batch, i)
+                    except write_errors as exc:
+                        raise _write_error(tmp, exc) from None
                     outbox.clear()
             pending.clear()
 
@@ -1363,7 +1400,10 @@ def _replay_into(
                 cmd_values.append(cmd)
         flush()
         if out_bag is not None:
-            out_bag.close()
+            try:
+                out_bag.close()
+            except write_errors as exc:
+                raise _write_error(tmp, exc) from None
     if bad_odom:
         msg = f"ignored {bad_odom} odometry message(s) with a non-finite pose"
         logger.warning(msg)

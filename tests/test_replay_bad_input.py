@@ -313,3 +313,12 @@ def test_cli_replays_several_bags(
 def test_replay_bags_api(good_bag: Path, tmp_path: Path) -> None:
     result = replay_bags([good_bag], GoalSeekingStub(), tmp_path / "out", FAST)
     assert result["bags"][0]["n_scans"] == 30 and result["out_dir"] == str(tmp_path / "out")
+
+
+def test_unwritable_output_is_a_clear_error(good_bag: Path, tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(MaplessRuntimeError, match="exists and is not a folder"):
+        replay_bag(good_bag, GoalSeekingStub(), blocker, FAST)
+    with pytest.raises(MaplessRuntimeError, match="cannot create the output folder"):
+        replay_bag(good_bag, GoalSeekingStub(), blocker / "sub" / "out", FAST)
