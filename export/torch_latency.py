@@ -42,7 +42,7 @@ logger = logging.getLogger(__name__)
 SYNTHETIC_NOTE = "synthetic: real architecture, random weights (for latency measurement only)"
 
 
-def _to_onnx_bytes(module: torch.nn.Module) -> tuple[bytes, str]:
+def _to_onnx_bytes(module: torch.nn.Module, arch: str) -> tuple[bytes, str]:
     """Serialize ``module`` with the exporter ``mapless export`` uses (fallback: TorchScript)."""
     import onnx
 
@@ -82,6 +82,11 @@ def _to_onnx_bytes(module: torch.nn.Module) -> tuple[bytes, str]:
             op.KEY_ACTION_DIM: str(ACTION_DIM),
             op.KEY_EXPORTER: exporter,
             op.KEY_CHECKPOINT: SYNTHETIC_NOTE,
+            op.KEY_ARCHITECTURE: json.dumps(
+                {"module": type(module).__name__, "model_config": ModelConfig(arch=arch).to_dict()},
+                sort_keys=True,
+                separators=(",", ":"),
+            ),
         }
     )
     del model.metadata_props[:]
@@ -108,7 +113,7 @@ def write_synthetic_policy(
     """Write a synthetic policy ONNX of ``arch`` (see :data:`SYNTHETIC_NOTE`) to ``path``."""
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    data, _ = _to_onnx_bytes(synthetic_model(arch, seed).policy_module().eval())
+    data, _ = _to_onnx_bytes(synthetic_model(arch, seed).policy_module().eval(), arch)
     target.write_bytes(data)
     return target
 

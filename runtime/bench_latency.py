@@ -885,21 +885,24 @@ def plot_histogram(report: dict[str, Any], path: Path) -> Path | None:
         if n in samples
     ]
     fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
-    top = max(float(np.percentile(samples[n], 99.9)) for n in order) / 1000.0
-    bins = np.linspace(0.0, max(top, 60.0) * 1.05, 120)
+    low = min(float(samples[n].min()) for n in order) / 1000.0
+    high = max(float(samples[n].max()) for n in order) / 1000.0
+    bins = np.geomspace(max(low * 0.9, 1.0), max(high * 1.1, 100.0), 160)
     for name in order:
         us = samples[name] / 1000.0
-        p99 = float(np.percentile(us, 99))
+        p50, p99 = (float(v) for v in np.percentile(us, [50, 99]))
         ax.hist(
-            np.clip(us, 0, bins[-1]),
+            us,
             bins=bins.tolist(),
             histtype="step",
             linewidth=1.3,
-            label=f"{name} (p99 {p99:.0f} µs)",
+            label=f"{name} (p50 {p50:.0f}, p99 {p99:.0f}, max {us.max():.0f} µs)",
         )
-    ax.axvline(50.0, color="k", linestyle="--", linewidth=1, label="idle target p99 ≤ 50 µs")
+    ax.axvline(50.0, color="k", linestyle="--", linewidth=1, label="idle target: p99 ≤ 50 µs")
+    ax.axvline(1000.0, color="r", linestyle=":", linewidth=1, label="load target: p99 ≤ 1 ms")
+    ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("Controller.on_scan: scan → command (µs); last bin holds everything beyond")
+    ax.set_xlabel("Controller.on_scan: LaserScan → wheel/twist command (µs, log scale)")
     ax.set_ylabel("steps")
     model = report.get("model", {})
     ax.set_title(
@@ -912,6 +915,47 @@ def plot_histogram(report: dict[str, Any], path: Path) -> Path | None:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def format_markdown(report: dict[str, Any]) -> str:
+    """The report's result tables in Markdown (what docs/benchmarks.md shows)."""
+    out = [
+        "| condition | cpus | threads | full p50 | p90 | p99 | p99.9 | max | sectors p50 | "
+        "state p50 | inference p50 | command p50 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, c in report.get("conditions", {}).items():
+        if "stages_us" not in c:
+            out.append(f"| {name} | skipped: {c.get('skipped')} |||||||||||")
+            continue
+        s = c["stages_us"]
+        f = s["full"]
+        cpus = ",".join(str(x) for x in c["cpus"])
+        out.append(
+            f"| {name} | {cpus} | {c['intra_op_threads']} | {f['p50']:.1f} | {f['p90']:.1f} | "
+            f"{f['p99']:.1f} | {f['p99_9']:.1f} | {f['max']:.0f} | {s['sectors']['p50']:.1f} | "
+            f"{s['state']['p50']:.1f} | {s['inference']['p50']:.1f} | {s['command']['p50']:.1f} |"
+        )
+    out += [
+        "",
+        "| paced loop | steps | deadline misses | wake-up late p50 / p99 / max (µs) | "
+        "latency p50 / p99 / max (µs) | worst completion (% of period) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, p in report.get("paced", {}).items():
+        q = p["paced"]
+        w, lat = q["wake_late_us"], q["latency_us"]
+        out.append(
+            f"| {name} | {q['steps']} | {q['deadline_misses']} | {w['p50']:.0f} / "
+            f"{w['p99']:.0f} / {w['max']:.0f} | {lat['p50']:.0f} / {lat['p99']:.0f} / "
+            f"{lat['max']:.0f} | {100 * q['worst_completion_fraction_of_period']:.1f} |"
+        )
+    out += ["", "| target | measured | limit | result |", "|---|---|---|---|"]
+    for row in report.get("verdict", []):
+        mark = {True: "met", False: "**missed**", None: "not measured"}[row["passed"]]
+        value = "—" if row["value"] is None else f"{row['value']:g} {row['unit']}"
+        out.append(f"| {row['what']} | {value} | ≤ {row['limit']:g} {row['unit']} | {mark} |")
+    return "\n".join(out) + "\n"
 
 
 def write_json(report: dict[str, Any], path: Path) -> Path:
@@ -1058,9 +1102,10 @@ def run(args: argparse.Namespace) -> int:
     report["command"] = "mapless " + " ".join(sys.argv[1:]) if sys.argv else ""
     report["wall_s"] = round(time.perf_counter() - started, 1)
     write_json(report, out)
+    out.with_suffix(".md").write_text(format_markdown(report), encoding="utf-8")
     written = plot_histogram(report, png)
     print(format_report(report))
-    print(f"wrote {out}" + (f" and {written}" if written else ""))
+    print(f"wrote {out}, {out.with_suffix('.md')}" + (f" and {written}" if written else ""))
     return 0
 
 
@@ -1071,6 +1116,7 @@ __all__ = [
     "background_load",
     "configure",
     "default_model",
+    "format_markdown",
     "format_report",
     "format_verdict",
     "make_scans",
