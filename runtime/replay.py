@@ -374,6 +374,51 @@ def select_topics(
     return BagTopics(scan, odom, cmd, unknown, tuple(topics))
 
 
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+#: Frames a LiDAR's mount yaw is measured from, in order of preference (REP 105).
+BASE_FRAMES = ("base_link", "base_footprint")
+
+
+def mount_yaw_from_tf(reader: Any, scan: TopicInfo) -> tuple[float, str] | None:
+    """The LiDAR's yaw in the robot's base frame, from the bag's /tf_static, if it says.
+
+    Follows the static transforms from the first scan's frame_id up to ``base_link`` (or
+    ``base_footprint``) and adds up their yaws. Returns (yaw in (−π, π], description) or
+    None when the bag has no such chain.
+    """
+    tf_conns = [
+        c for c in reader.connections if c.topic == "/tf_static" and c.msgtype == TF_MESSAGE
+    ]
+    scan_conns = [c for c in reader.connections if c.topic == scan.name and c.msgtype == LASER_SCAN]
+    if not tf_conns or not scan_conns:
+        return None
+    try:
+        first = next(iter(reader.messages(connections=scan_conns)))
+        frame = str(reader.deserialize(first[2], LASER_SCAN).header.frame_id).lstrip("/")
+        parents: dict[str, tuple[str, float]] = {}
+        for conn, _, raw in reader.messages(connections=tf_conns):
+            for tf in reader.deserialize(raw, conn.msgtype).transforms:
+                q = tf.transform.rotation
+                yaw = yaw_from_quaternion(q.x, q.y, q.z, q.w)
+                parents[str(tf.child_frame_id).lstrip("/")] = (
+                    str(tf.header.frame_id).lstrip("/"),
+                    yaw,
+                )
+    except Exception as exc:  # an unreadable /tf_static only loses the automatic mount yaw
+        logger.warning("cannot read /tf_static for the LiDAR mount yaw: %s", exc)
+        return None
+    chain = [frame]
+    total = 0.0
+    while chain[-1] not in BASE_FRAMES and chain[-1] in parents and len(chain) < 32:
+        parent, yaw = parents[chain[-1]]
+        total += yaw
+        chain.append(parent)
+    if chain[-1] not in BASE_FRAMES or len(chain) == 1:
+        return None
+    yaw = math.atan2(math.sin(total), math.cos(total))
+    return yaw, "/tf_static " + " <- ".join(reversed(chain))
+
+
 # --------------------------------------------------------------------------- message decoding
 
 
@@ -1082,7 +1127,8 @@ class ReplayOptions:
         goal: goal (x, y) in the odometry frame; None: see ``goal_from_end``.
         goal_from_end: use the last odometry pose as the goal (the default when the bag has
             odometry and no goal is given).
-        mount_yaw_rad: LiDAR yaw in the robot's base frame.
+        mount_yaw_rad: LiDAR yaw in the robot's base frame; None (default): read it from the
+            bag's /tf_static (base_link or base_footprint → the scan's frame), else 0.
         goal_tolerance_m, odom_timeout_s, accel_limit: the controller's settings.
         write_bag: write the MCAP output bag.
         plots: write the PNG plots.
@@ -1094,7 +1140,7 @@ class ReplayOptions:
     cmd_topic: str | None = None
     goal: tuple[float, float] | None = None
     goal_from_end: bool = False
-    mount_yaw_rad: float = 0.0
+    mount_yaw_rad: float | None = None
     goal_tolerance_m: float = 0.2
     odom_timeout_s: float = 0.5
     accel_limit: bool = False
@@ -1223,14 +1269,6 @@ def _replay_into(
 ) -> dict[str, Any]:
     wall0 = time.perf_counter()
     warnings: list[str] = []
-    config = ControllerConfig(
-        contract=contract,
-        mount_yaw_rad=opts.mount_yaw_rad,
-        goal_tolerance_m=opts.goal_tolerance_m,
-        odom_timeout_s=opts.odom_timeout_s,
-        accel_limit=opts.accel_limit,
-    )
-    controller = Controller(policy, config)
     with open_bag(bag_path) as reader:
         topics = select_topics(reader, opts.scan_topic, opts.odom_topic, opts.cmd_topic)
         if topics.unknown:
@@ -1245,6 +1283,21 @@ def _replay_into(
                 f"bag {str(bag_path)!r} is empty: LaserScan topic {topics.scan.name!r} has no "
                 "messages"
             )
+        if opts.mount_yaw_rad is not None:
+            mount_yaw, mount_source = opts.mount_yaw_rad, "--mount-yaw"
+        else:
+            found = mount_yaw_from_tf(reader, topics.scan)
+            mount_yaw, mount_source = found if found else (0.0, "default (no /tf_static for it)")
+        if mount_yaw != 0.0:
+            logger.info("LiDAR mount yaw %.1f° (%s)", math.degrees(mount_yaw), mount_source)
+        config = ControllerConfig(
+            contract=contract,
+            mount_yaw_rad=mount_yaw,
+            goal_tolerance_m=opts.goal_tolerance_m,
+            odom_timeout_s=opts.odom_timeout_s,
+            accel_limit=opts.accel_limit,
+        )
+        controller = Controller(policy, config)
         # The goal.
         have_odom = topics.odom is not None and topics.odom.count > 0
         goal_info: dict[str, Any]
@@ -1481,7 +1534,8 @@ def _replay_into(
         "model": _describe_model(model, policy),
         "contract": contract_summary(contract),
         "controller": {
-            "mount_yaw_rad": opts.mount_yaw_rad,
+            "mount_yaw_rad": mount_yaw,
+            "mount_yaw_source": mount_source,
             "goal_tolerance_m": opts.goal_tolerance_m,
             "odom_timeout_s": opts.odom_timeout_s,
             "accel_limit": opts.accel_limit,

@@ -53,9 +53,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--mount-yaw",
-        type=float,
-        default=0.0,
-        help="LiDAR yaw in the base frame, degrees (counter-clockwise)",
+        default="auto",
+        help="LiDAR yaw in the base frame, degrees counter-clockwise, or 'auto' (default): "
+        "from the bag's /tf_static, else 0",
     )
     parser.add_argument("--goal-tolerance", type=float, default=0.2, help="metres")
     parser.add_argument(
@@ -114,8 +114,16 @@ def report_lines(summary: dict[str, Any]) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     """Replay the bags and print where the report is."""
-    if not math.isfinite(args.mount_yaw):
-        raise MaplessRuntimeError(f"--mount-yaw must be finite, got {args.mount_yaw}")
+    mount_yaw: float | None = None
+    if str(args.mount_yaw).lower() != "auto":
+        try:
+            mount_yaw = math.radians(float(args.mount_yaw))
+        except ValueError:
+            mount_yaw = math.nan
+        if not math.isfinite(mount_yaw):
+            raise MaplessRuntimeError(
+                f"--mount-yaw must be 'auto' or a finite number of degrees, got {args.mount_yaw!r}"
+            )
     if args.goal is not None and not all(math.isfinite(v) for v in args.goal):
         raise MaplessRuntimeError(f"--goal must be two finite numbers, got {args.goal}")
     options = ReplayOptions(
@@ -124,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
         cmd_topic=args.cmd_topic,
         goal=tuple(args.goal) if args.goal is not None else None,
         goal_from_end=args.goal_from_end,
-        mount_yaw_rad=math.radians(args.mount_yaw),
+        mount_yaw_rad=mount_yaw,
         goal_tolerance_m=args.goal_tolerance,
         odom_timeout_s=args.odom_timeout,
         accel_limit=args.accel_limit,

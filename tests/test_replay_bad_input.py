@@ -322,3 +322,51 @@ def test_unwritable_output_is_a_clear_error(good_bag: Path, tmp_path: Path) -> N
         replay_bag(good_bag, GoalSeekingStub(), blocker, FAST)
     with pytest.raises(MaplessRuntimeError, match="cannot create the output folder"):
         replay_bag(good_bag, GoalSeekingStub(), blocker / "sub" / "out", FAST)
+
+
+def test_mount_yaw_from_tf_static(store, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    t = store.types
+
+    def transform(parent: str, child: str, yaw: float) -> object:
+        return t["geometry_msgs/msg/TransformStamped"](
+            header=t["std_msgs/msg/Header"](
+                stamp=t["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=parent
+            ),
+            child_frame_id=child,
+            transform=t["geometry_msgs/msg/Transform"](
+                translation=t["geometry_msgs/msg/Vector3"](x=0.1, y=0.0, z=0.2),
+                rotation=t["geometry_msgs/msg/Quaternion"](
+                    x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
+                ),
+            ),
+        )
+
+    tf = t["tf2_msgs/msg/TFMessage"](
+        transforms=[
+            transform("base_footprint", "base_link", 0.0),
+            transform("base_link", "plate", math.radians(60)),
+            transform("plate", "base_scan", math.radians(30)),
+        ]
+    )
+    messages = [
+        Message("/tf_static", "tf2_msgs/msg/TFMessage", 10**18 - 1, tf),
+        *simple_bag_messages(store, n_scans=5),
+    ]
+    bag = write_ros2_bag(tmp_path / "tf", messages)
+    summary = replay_bag(bag, GoalSeekingStub(), tmp_path / "a", FAST)
+    assert summary["controller"]["mount_yaw_rad"] == pytest.approx(math.pi / 2)
+    assert summary["controller"]["mount_yaw_source"] == (
+        "/tf_static base_link <- plate <- base_scan"
+    )
+    explicit = replay_bag(
+        bag,
+        GoalSeekingStub(),
+        tmp_path / "b",
+        ReplayOptions(plots=False, write_bag=False, mount_yaw_rad=0.25),
+    )
+    assert explicit["controller"]["mount_yaw_rad"] == 0.25
+    assert explicit["controller"]["mount_yaw_source"] == "--mount-yaw"
+    # The yaw changes the sectors: something at +45..+90° seen through a 90° mount.
+    a = read_steps(tmp_path / "a" / "steps.csv")
+    b = read_steps(tmp_path / "b" / "steps.csv")
+    assert a["sector_8"] != b["sector_8"]

@@ -88,6 +88,10 @@ def test_neato_sqlite3(policy_path: Path, tmp_path: Path) -> None:
     assert any("neato2_interfaces/msg/Accel" in w for w in summary["warnings"])
     assert summary["goal"]["source"].startswith("end of recording")
     assert summary["agreement"]["n"] > 50
+    # The Neato's laser is mounted backwards: /tf_static says base_link -> base_laser_link
+    # has yaw 180°, and replay uses it.
+    assert abs(summary["controller"]["mount_yaw_rad"]) == pytest.approx(math.pi, abs=1e-3)
+    assert summary["controller"]["mount_yaw_source"] == "/tf_static base_link <- base_laser_link"
     counts = output_bag_counts(tmp_path / "out")
     assert counts["/scan"] == 153 and counts["/odom"] == 166
     assert counts["/mapless/cmd_vel"] == counts["/mapless/wheel_velocities"] == 153
@@ -104,6 +108,7 @@ def test_tb3_gazebo_uses_recording_time(policy_path: Path, tmp_path: Path) -> No
     assert summary["n_scans"] == 78
     assert summary["goal"] == {"source": "--goal", "frame": "odometry", "x": 1.0, "y": 0.5}
     assert summary["n_faults"] == 0 and summary["n_policy_steps"] == 78
+    assert summary["controller"]["mount_yaw_rad"] == 0.0  # no /tf_static in this bag
     assert summary["agreement"]["n"] > 0
 
 
