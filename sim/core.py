@@ -40,7 +40,7 @@ from mapless.sim.config import SimConfig
 from mapless.sim.errors import SimError
 from mapless.sim.layout import Layout
 from mapless.sim.noise import StepNoise, normal, uniform
-from mapless.sim.raycast import cast_rays, clearance
+from mapless.sim.raycast import cast_rays_padded, clearance
 from mapless.sim.rewards import RewardInputs, get_reward
 from mapless.sim.sampling import GoalSpec, StartGoalSampler, line_of_sight
 from mapless.sim.scenarios import (
@@ -66,11 +66,11 @@ OUTCOME_NAMES = ("running", "goal", "collision", "timeout")
 CROP_EDGE_COUNT = 400
 #: Re-crop when the robot is this far from where the crop was made (m).
 RECROP_DISTANCE_M = 1.0
-BISECTION_ITERATIONS = 12
+BISECTION_ITERATIONS = 9
 #: Padding for unused geometry slots: degenerate segments / zero circles far away.
 FAR = 1.0e6
 # indices into the per-reset seed vector
-_S_LAYOUT, _S_STARTGOAL, _S_MOVING = 0, 1, 2
+_S_LAYOUT, _S_STARTGOAL, _S_MOVING, _S_EPISODE = 0, 1, 2, 3
 _EPISODE_OPTIONS = (
     "range_bias_max_m",
     "max_range_clip_min_m",
@@ -233,7 +233,7 @@ class BatchSim:
             if name in self.noise:
                 self.noise[name].seed(i, int(seeds[j]))
 
-    def _layout(self, rng: np.random.Generator) -> Layout:
+    def _layout(self, seed: int) -> Layout:
         c = self.config
         if c.scenario == "paper":
             return paper_layout()
@@ -243,6 +243,7 @@ class BatchSim:
             if c.layout_seed is not None:
                 return procedural_layout(int(c.layout_seed))
             seeds = seed_range(c.split)
+            rng = np.random.default_rng(seed)
             return procedural_layout(int(seeds[int(rng.integers(len(seeds)))]))
         if c.scenario == "map":
             return map_scenario_layout(str(c.map_yaml))
@@ -256,7 +257,8 @@ class BatchSim:
         if s is None or s.layout is not layout:
             if len(BatchSim._samplers) > 4096:
                 BatchSim._samplers.clear()
-            s = StartGoalSampler(layout, self.max_clearance_radius, self.goals)
+            cache = self.config.scenario in ("paper", "easy")
+            s = StartGoalSampler(layout, self.max_clearance_radius, self.goals, cache_fields=cache)
             BatchSim._samplers[key] = s
         return s
 
@@ -270,12 +272,15 @@ class BatchSim:
         seeds = rng.integers(0, 2**63 - 1, size=16)
         c = self.config
         r = self.rand
-        layout = self._layout(np.random.default_rng(int(seeds[_S_LAYOUT])))
+        layout = self._layout(int(seeds[_S_LAYOUT]))
         sampler = self._sampler(layout)
-        ep: dict[str, float] = {}
-        for j, name in enumerate(_EPISODE_OPTIONS):
-            g = np.random.default_rng(int(seeds[3 + j]))
-            ep[name] = float(g.random())
+        # per-episode randomization: one draw per option, always all of them, so turning
+        # one option on never changes another's value
+        if any(getattr(r, name) for name in _EPISODE_OPTIONS):
+            draws = np.random.default_rng(int(seeds[_S_EPISODE])).random(len(_EPISODE_OPTIONS))
+        else:
+            draws = np.zeros(len(_EPISODE_OPTIONS))
+        ep = {name: float(v) for name, v in zip(_EPISODE_OPTIONS, draws, strict=True)}
         scale = 1.0 + r.profile_scale_max * (2.0 * ep["profile_scale_max"] - 1.0)
         true_robot = self.robot.scaled(scale) if r.profile_scale_max > 0 else self.robot
         start = c.start
@@ -315,9 +320,9 @@ class BatchSim:
         self.mount_error[i] = world.mount_error
         self.range_bias[i] = world.range_bias
         self.range_clip[i] = world.range_clip
-        self._reset_moving(
-            i, np.random.default_rng(int(seeds[_S_MOVING])), sampler, start_pose, goal_xy
-        )
+        if self.n_moving:
+            rng_moving = np.random.default_rng(int(seeds[_S_MOVING]))
+            self._reset_moving(i, rng_moving, sampler, start_pose, goal_xy)
         self.trajectories[i] = [(float(start_pose[0]), float(start_pose[1]))]
         self._set_geometry(i)
         if layout.edges.shape[0] > CROP_EDGE_COUNT:
@@ -483,8 +488,11 @@ class BatchSim:
         """Simulated LaserScan ranges of the listed envs (after sensor randomization)."""
         if envs is None:
             envs = np.arange(self.n)
+        if self.n_moving:
+            self._geometry()  # writes the moving obstacles' positions into circ_pad
         full = envs.size == self.n
-        seg_env, segs, circ_env, circs = self._geometry(None if full else envs)
+        segs = self.seg_pad if full else self.seg_pad[envs]
+        circs = self.circ_pad if full else self.circ_pad[envs]
         s = self.sensor
         pose = self.pose[envs]
         c, sn = np.cos(pose[:, 2]), np.sin(pose[:, 2])
@@ -496,9 +504,7 @@ class BatchSim:
             axis=1,
         )
         base = pose[:, 2] + s.mount_yaw_rad + self.mount_error[envs] + s.angle_min_rad
-        ranges = cast_rays(
-            origins, base, s.n_beams, s.angle_increment_rad, seg_env, segs, circ_env, circs
-        )
+        ranges = cast_rays_padded(origins, base, s.n_beams, s.angle_increment_rad, segs, circs)
         return self._sensor_model(ranges, envs)
 
     def _sensor_model(self, ranges: F64, envs: I64) -> npt.NDArray[np.float32]:
@@ -650,8 +656,16 @@ class BatchSim:
         collided = np.zeros(n, dtype=bool)
         final_pose = poses[-1].copy()
         final_odom = odoms[-1].copy()
+        # per-substep clearance of the envs that may touch: pymunk only where it is needed
+        may_touch = np.zeros((k_sub + 1, n), dtype=bool)
+        if near.size:
+            c_sub = _clearance_many(poses[:, near, :2], self.seg_pad[near], self.circ_pad[near])
+            margin = self.config.moving_obstacle_speed_mps * dt[near] if self.n_moving else 0.0
+            may_touch[:, near] = c_sub <= self.body_radius[near] + margin + 1e-6
         for i in near.tolist():
-            hit = self._narrow_phase(i, poses, odoms, speeds, dts, mov_before, mov_after)
+            hit = self._narrow_phase(
+                i, poses, odoms, speeds, dts, mov_before, mov_after, may_touch[:, i]
+            )
             if hit is not None:
                 collided[i] = True
                 final_pose[i], final_odom[i] = hit
@@ -710,6 +724,7 @@ class BatchSim:
         dts: F64,
         mov_before: F64 | None,
         mov_after: F64 | None,
+        may_touch: Bool,
     ) -> tuple[F64, F64] | None:
         """pymunk contact detection along env i's substeps: (pose, odom) at contact, or None."""
         w = self.worlds[i]
@@ -725,25 +740,48 @@ class BatchSim:
                     mb.position = (float(p[0]), float(p[1]))
             return bool(w.space.shape_query(w.shape))
 
-        if touches(poses[0][i], 0.0):
+        if may_touch[0] and touches(poses[0][i], 0.0):
             return poses[0][i].copy(), odoms[0][i].copy()
         for k in range(1, k_sub + 1):
-            if not touches(poses[k][i], k / k_sub):
+            if not may_touch[k] or not touches(poses[k][i], k / k_sub):
                 continue
-            v, om, vo, wo = (s[i : i + 1] for s in speeds[k - 1])
+            v, om, vo, wo = (float(x) for x in speeds[k - 1][:, i])
             lo, hi = 0.0, 1.0
-            p0 = poses[k - 1][i : i + 1]
+            p0 = poses[k - 1][i]
+            dti = float(dts[i])
             for _ in range(BISECTION_ITERATIONS):
                 mid = 0.5 * (lo + hi)
-                p = integrate(p0, v, om, dts[i : i + 1] * mid)[0]
-                if touches(p, (k - 1 + mid) / k_sub):
+                if touches(_arc(p0, v, om, dti * mid), (k - 1 + mid) / k_sub):
                     hi = mid
                 else:
                     lo = mid
-            pose = integrate(p0, v, om, dts[i : i + 1] * lo)[0]
-            odom = integrate(odoms[k - 1][i : i + 1], vo, wo, dts[i : i + 1] * lo)[0]
-            return pose, odom
+            return _arc(p0, v, om, dti * lo), _arc(odoms[k - 1][i], vo, wo, dti * lo)
         return None
+
+
+def _arc(pose: F64, v: float, w: float, dt: float) -> F64:
+    """:func:`integrate` for one pose with Python floats (the bisection's inner loop)."""
+    half = 0.5 * w * dt
+    chord = v * dt * (math.sin(half) / half if abs(half) > 1e-12 else 1.0)
+    mid = float(pose[2]) + half
+    yaw = (float(pose[2]) + w * dt + math.pi) % (2 * math.pi) - math.pi
+    return np.array([pose[0] + chord * math.cos(mid), pose[1] + chord * math.sin(mid), yaw])
+
+
+def _clearance_many(points: F64, segs: F64, circs: F64) -> F64:
+    """(K, m) distances from points (K, m, 2) to env j's segments (m, S, 4) and circles."""
+    px = points[..., 0:1]
+    py = points[..., 1:2]
+    ax, ay = segs[None, :, :, 0], segs[None, :, :, 1]
+    ex, ey = segs[None, :, :, 2] - ax, segs[None, :, :, 3] - ay
+    ll = np.maximum(ex * ex + ey * ey, 1e-18)
+    u = np.clip(((px - ax) * ex + (py - ay) * ey) / ll, 0.0, 1.0)
+    d = np.hypot(px - ax - u * ex, py - ay - u * ey).min(axis=2, initial=np.inf)
+    if circs.shape[1]:
+        dc = np.hypot(px - circs[None, :, :, 0], py - circs[None, :, :, 1]) - circs[None, :, :, 2]
+        dc = np.where(circs[None, :, :, 2] > 0, dc, np.inf)
+        d = np.minimum(d, dc.min(axis=2))
+    return np.asarray(d, dtype=np.float64)
 
 
 def _point_seg_dist(p: F64, a: F64, b: F64) -> float:

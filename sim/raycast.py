@@ -185,3 +185,113 @@ def clearance(
         d = np.hypot(points[circ_env, 0] - circles[:, 0], points[circ_env, 1] - circles[:, 1])
         np.minimum.at(out, circ_env, d - circles[:, 2])
     return out
+
+
+_BEAM_CACHE: dict[tuple[int, float], tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]] = {}
+
+
+def _beam_dirs(n_beams: int, inc: float) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    key = (n_beams, inc)
+    if key not in _BEAM_CACHE:
+        k = np.arange(n_beams, dtype=np.float64) * inc
+        _BEAM_CACHE[key] = (np.cos(k).astype(np.float32), np.sin(k).astype(np.float32))
+    return _BEAM_CACHE[key]
+
+
+def cast_rays_padded(
+    origins: F64,
+    base_angles: F64,
+    n_beams: int,
+    angle_increment: float,
+    segments: F64,
+    circles: F64,
+) -> npt.NDArray[np.float32]:
+    """:func:`cast_rays` for per-world padded geometry (the simulator's fast path).
+
+    Args:
+        segments: (N, S, 4) per world; unused slots are degenerate (a == b), never hit.
+        circles: (N, C, 3) per world; unused slots have radius 0.
+
+    Returns:
+        (N, n_beams) float32 distances, +inf where nothing is hit. Interval bookkeeping is
+        float64; the per-(beam, surface) arithmetic is float32 (≈1e-6 m at 3.5 m).
+    """
+    n = origins.shape[0]
+    out = np.full(n * n_beams, np.inf, dtype=np.float32)
+    ck, sk = _beam_dirs(n_beams, angle_increment)
+    cb = np.cos(base_angles)[:, None]
+    sb = np.sin(base_angles)[:, None]
+    ox = origins[:, 0:1]
+    oy = origins[:, 1:2]
+    env_base = np.arange(n, dtype=np.int64) * n_beams
+    if segments.shape[1]:
+        ax0 = segments[..., 0] - ox
+        ay0 = segments[..., 1] - oy
+        bx0 = segments[..., 2] - ox
+        by0 = segments[..., 3] - oy
+        ax = cb * ax0 + sb * ay0
+        ay = cb * ay0 - sb * ax0
+        bx = cb * bx0 + sb * by0
+        by = cb * by0 - sb * bx0
+        ex = bx - ax
+        ey = by - ay
+        num = ax * ey - ay * ex
+        front = np.flatnonzero(num < 0.0)
+        if front.size:
+            ax, ay, bx, by = (
+                ax.ravel()[front],
+                ay.ravel()[front],
+                bx.ravel()[front],
+                by.ravel()[front],
+            )
+            th_a = np.arctan2(ay, ax)
+            th_b = np.arctan2(by, bx)
+            r_lo = np.mod(th_b, TWO_PI)
+            width = np.mod(th_a - th_b, TWO_PI)
+            lo, hi, wrap = _intervals(r_lo, width, angle_increment)
+            prim, beam = _pairs(lo, hi, n_beams)
+            if wrap.size:
+                prim = np.concatenate((np.arange(front.size), wrap))[prim]
+            ex32 = ex.ravel()[front].astype(np.float32)
+            ey32 = ey.ravel()[front].astype(np.float32)
+            num32 = num.ravel()[front].astype(np.float32)
+            base = env_base[front // segments.shape[1]]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = num32[prim] / (ck[beam] * ey32[prim] - sk[beam] * ex32[prim])
+            t[~(t >= 0.0)] = np.inf
+            np.minimum.at(out, base[prim] + beam, t)
+    if circles.shape[1]:
+        x0 = circles[..., 0] - ox
+        y0 = circles[..., 1] - oy
+        rad = circles[..., 2]
+        dist = np.hypot(x0, y0)
+        valid = np.flatnonzero((dist > rad) & (rad > 0.0))
+        if valid.size:
+            x0, y0, rad, dist = (
+                x0.ravel()[valid],
+                y0.ravel()[valid],
+                rad.ravel()[valid],
+                dist.ravel()[valid],
+            )
+            envs = valid // circles.shape[1]
+            c = cb[envs, 0]
+            s = sb[envs, 0]
+            cx = c * x0 + s * y0
+            cy = c * y0 - s * x0
+            half = np.arcsin(rad / dist)
+            r_lo = np.mod(np.arctan2(cy, cx) - half, TWO_PI)
+            lo, hi, wrap = _intervals(r_lo, 2.0 * half, angle_increment)
+            prim, beam = _pairs(lo, hi, n_beams)
+            if wrap.size:
+                prim = np.concatenate((np.arange(valid.size), wrap))[prim]
+            pcx = cx.astype(np.float32)[prim]
+            pcy = cy.astype(np.float32)[prim]
+            r = rad.astype(np.float32)[prim]
+            cbm = ck[beam]
+            sbm = sk[beam]
+            proj = cbm * pcx + sbm * pcy
+            perp = cbm * pcy - sbm * pcx
+            t = proj - np.sqrt(np.maximum(r * r - perp * perp, np.float32(0.0)))
+            t[~(t >= 0.0)] = np.inf
+            np.minimum.at(out, env_base[envs][prim] + beam, t)
+    return out.reshape(n, n_beams)

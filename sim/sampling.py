@@ -10,6 +10,7 @@ stays in inflated free space) is accepted at once; otherwise an 8-connected wave
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -128,7 +129,12 @@ def wavefront(
 class StartGoalSampler:
     """Draws (start pose, goal) pairs for one layout and robot radius."""
 
-    def __init__(self, layout: Layout, robot_radius_m: float, goals: GoalSpec) -> None:
+    #: Memory budget of the per-start path-length cache of one sampler (bytes).
+    FIELD_CACHE_BYTES = 48 * 2**20
+
+    def __init__(
+        self, layout: Layout, robot_radius_m: float, goals: GoalSpec, cache_fields: bool = False
+    ) -> None:
         self.layout = layout
         self.goals = goals
         self.radius = robot_radius_m + goals.clearance_margin_m
@@ -142,6 +148,24 @@ class StartGoalSampler:
         self.centers = layout.cell_centers().reshape(-1, 2)[self.clear_idx]
         self.factor = max(1, round(0.1 / layout.grid_res))
         self.coarse = coarsen(self.clear, self.factor)
+        # Layouts used for many episodes (paper, easy) cache the path-length field of each
+        # start cell, so that after warm-up a non-line-of-sight goal costs one lookup.
+        self.cache_fields = cache_fields and self.coarse.size <= 60_000
+        self.max_fields = max(16, self.FIELD_CACHE_BYTES // max(4 * self.coarse.size, 1))
+        self.fields: OrderedDict[tuple[int, int], npt.NDArray[np.float32]] = OrderedDict()
+
+    def _field(self, cell: tuple[int, int]) -> npt.NDArray[np.float32]:
+        f = self.fields.get(cell)
+        if f is None:
+            res = self.layout.grid_res * self.factor
+            max_cost = self.goals.max_path_ratio * self.goals.max_distance_m / res + 2.0
+            f = wavefront(self.coarse, cell, max_cost).astype(np.float32)
+            self.fields[cell] = f
+            if len(self.fields) > self.max_fields:
+                self.fields.popitem(last=False)
+        else:
+            self.fields.move_to_end(cell)
+        return f
 
     def _jitter(self, cell_xy: F64, rng: np.random.Generator) -> F64:
         # stay within the cell; the clearance margin covers half a cell diagonal
@@ -160,6 +184,15 @@ class StartGoalSampler:
         if line_of_sight(self.clear, self.layout, start, goal):
             return True
         budget = self.goals.max_path_ratio * d
+        if self.cache_fields:
+            res = self.layout.grid_res * self.factor
+            ox, oy = self.layout.grid_origin
+            h, w = self.coarse.shape
+            sr, sc = int((start[1] - oy) // res), int((start[0] - ox) // res)
+            gr, gc = int((goal[1] - oy) // res), int((goal[0] - ox) // res)
+            if not (0 <= sr < h and 0 <= sc < w and 0 <= gr < h and 0 <= gc < w):
+                return False
+            return bool(self._field((sr, sc))[gr, gc] * res <= budget + res)
         # fast sufficient test: one intermediate waypoint with both legs in line of sight
         via = self.centers[
             np.hypot(self.centers[:, 0] - start[0], self.centers[:, 1] - start[1])
@@ -167,15 +200,17 @@ class StartGoalSampler:
             <= budget
         ]
         if via.shape[0]:
-            via = via[:: max(1, via.shape[0] // 48)]
-            k = via.shape[0]
-            legs = line_of_sight_many(
-                self.clear,
-                self.layout,
-                np.concatenate([np.repeat(start[None], k, 0), via]),
-                np.concatenate([via, np.repeat(goal[None], k, 0)]),
+            via = via[:: max(1, via.shape[0] // 32)]
+            first = line_of_sight_many(
+                self.clear, self.layout, np.repeat(start[None], via.shape[0], 0), via
             )
-            if (legs[:k] & legs[k:]).any():
+            via = via[first]
+            if (
+                via.shape[0]
+                and line_of_sight_many(
+                    self.clear, self.layout, via, np.repeat(goal[None], via.shape[0], 0)
+                ).any()
+            ):
                 return True
         res = self.layout.grid_res * self.factor
         # the path lies inside the ellipse with foci start, goal and major axis = budget
