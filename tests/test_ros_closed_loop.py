@@ -62,3 +62,17 @@ def test_closed_loop_reaches_goal_with_the_shipped_policy() -> None:
     if not SHIPPED_POLICY.exists():
         pytest.skip(f"the shipped policy {SHIPPED_POLICY} does not exist yet (issue 4/5)")
     check_loop(closed_loop(SHIPPED_POLICY, scenario="easy", seed=0, timeout_s=60.0))
+
+
+@pytest.mark.timeout(60)
+def test_measure_node_latency_reports_every_scan(tmp_path: Path) -> None:
+    from mapless.sim.ros_bridge import measure_node_latency
+
+    policy = goal_seeker(tmp_path / "goal_seeker.onnx")
+    result = measure_node_latency(policy, n_scans=10, rate_hz=50.0)
+    assert result["running"] == 10
+    for key in ("latency_ms", "inference_ms", "round_trip_ms"):
+        assert result[key]["n"] == 10 and 0 < result[key]["p50"] <= result[key]["max"], result
+    # Each round trip contains the node's own latency, so its median cannot be smaller.
+    assert result["round_trip_ms"]["p50"] >= result["latency_ms"]["p50"]
+    assert result["latency_ms"]["p50"] >= result["inference_ms"]["p50"]
