@@ -360,6 +360,16 @@ def test_stale_odometry_stops_the_robot(
         assert "odometry is" in stale["detail"]
         assert_zero(stale)
         assert stepper.until(lambda s: s["state"] == "running")["wheel_radps"] != [0.0, 0.0]
+
+        # Odometry in another frame is refused: the pose goes stale and the status says why.
+        def wrong_frame_odom(s: dict[str, Any]) -> bool:
+            endpoint.publish_odom(0.0, 0.0, 0.0, frame_id="map")
+            return s["fault"] == "odometry_stale"
+
+        refused = stepper.until(wrong_frame_odom, odom=False)
+        assert "odometry frame_id is 'map', expected 'odom'" in refused["detail"]
+        assert_zero(refused)
+        assert stepper.until(lambda s: s["state"] == "running")["wheel_radps"] != [0.0, 0.0]
         assert_outputs_consistent(endpoint)
     finally:
         node.stop()
