@@ -511,7 +511,7 @@ def _synthetic_policy(arch: str, path: Path) -> Path:
     return path
 
 
-def _node_e2e(model: Path, scans: int, timeout_s: float) -> dict[str, Any]:
+def _node_e2e(model: Path, scans: int, rate_hz: float, timeout_s: float) -> dict[str, Any]:
     command = [
         sys.executable,
         "-m",
@@ -520,6 +520,8 @@ def _node_e2e(model: Path, scans: int, timeout_s: float) -> dict[str, Any]:
         str(model),
         "--scans",
         str(scans),
+        "--rate",
+        str(rate_hz),
     ]
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -594,6 +596,7 @@ def run_suite(
     torch_eager: bool = True,
     node: bool | None = None,
     node_scans: int | None = None,
+    node_rate_hz: float = 20.0,
     load: bool = True,
     rss_python: str | None = None,
     samples_dir: Path | None = None,
@@ -718,9 +721,10 @@ def run_suite(
         want_node = node if node is not None else _available("rclpy")
         if want_node:
             n_scans = node_scans or (300 if quick else 2_000)
-            say(f"latency: ROS 2 node end to end over {n_scans} scans")
+            rate = 50.0 if quick else node_rate_hz
+            say(f"latency: ROS 2 node end to end over {n_scans} scans at {rate:g} Hz")
             try:
-                report["node_e2e"] = _node_e2e(model, n_scans, 120.0 + n_scans * 0.1)
+                report["node_e2e"] = _node_e2e(model, n_scans, rate, 120.0 + 2 * n_scans / rate)
             except MaplessRuntimeError as exc:
                 report["node_e2e"] = {"skipped": str(exc)}
         else:
@@ -1061,7 +1065,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="measure the ROS 2 node end to end (default: if rclpy is installed)",
     )
     node.add_argument("--no-node", dest="node", action="store_false")
-    parser.add_argument("--node-scans", type=int, default=None, help="scans for the node run")
+    parser.add_argument(
+        "--node-scans", type=int, default=None, help="scans for the node run (default 2,000)"
+    )
+    parser.add_argument(
+        "--node-rate", type=float, default=20.0, help="scan rate of the node run (Hz)"
+    )
     parser.add_argument(
         "--rss-python",
         default=None,
@@ -1096,6 +1105,7 @@ def run(args: argparse.Namespace) -> int:
         torch_eager=not args.no_torch,
         node=args.node,
         node_scans=args.node_scans,
+        node_rate_hz=args.node_rate,
         load=not args.no_load,
         rss_python=args.rss_python,
     )
