@@ -168,31 +168,31 @@ def run_bench(
             "replay_bag": [],
             "replay_full": [],
         }
+        cpu: dict[str, list[float]] = {k: [] for k in results}
         msgs_per_s: list[float] = []
+
+        def timed(stage: str, fn: Any) -> Any:
+            w0, c0 = time.perf_counter(), time.process_time()
+            value = fn()
+            results[stage].append(n_scans / (time.perf_counter() - w0))
+            cpu[stage].append(n_scans / max(time.process_time() - c0, 1e-9))
+            return value
+
         for r in range(repeats):
-            wall, n_msgs, _ = _time_read(bag, decode=False)
-            msgs_per_s.append(n_msgs / wall)
-            results["read_raw"].append(n_scans / wall)
-            wall, _, _ = _time_read(bag, decode=True)
-            results["read_decode"].append(n_scans / wall)
-            t0 = time.perf_counter()
-            summary = replay_bag(
-                bag,
-                policy,
-                work / f"core{r}",
-                ReplayOptions(plots=False, write_bag=False, goal=(5.0, 0.0)),
-                contract,
-            )
-            results["replay_core"].append(n_scans / (time.perf_counter() - t0))
-            assert summary["n_scans"] == n_scans
-            t0 = time.perf_counter()
-            replay_bag(
-                bag, policy, work / f"bag{r}", ReplayOptions(plots=False, goal=(5.0, 0.0)), contract
-            )
-            results["replay_bag"].append(n_scans / (time.perf_counter() - t0))
-            t0 = time.perf_counter()
-            replay_bag(bag, policy, work / f"full{r}", ReplayOptions(goal=(5.0, 0.0)), contract)
-            results["replay_full"].append(n_scans / (time.perf_counter() - t0))
+            n_msgs = timed("read_raw", lambda: _time_read(bag, decode=False))[1]
+            msgs_per_s.append(n_msgs * results["read_raw"][-1] / n_scans)
+            timed("read_decode", lambda: _time_read(bag, decode=True))
+            for stage, options in (
+                ("replay_core", ReplayOptions(plots=False, write_bag=False, goal=(5.0, 0.0))),
+                ("replay_bag", ReplayOptions(plots=False, goal=(5.0, 0.0))),
+                ("replay_full", ReplayOptions(goal=(5.0, 0.0))),
+            ):
+                out = work / f"{stage}{r}"
+                summary = timed(
+                    stage, lambda o=options, d=out: replay_bag(bag, policy, d, o, contract)
+                )
+                assert summary["n_scans"] == n_scans
+                shutil.rmtree(out, ignore_errors=True)
         return {
             "benchmark": "replay",
             "command": f"mapless bench replay --scans {n_scans} --repeats {repeats}"
@@ -206,6 +206,8 @@ def run_bench(
             "repeats": repeats,
             "scans_per_s_best": {k: max(v) for k, v in results.items()},
             "scans_per_s_all": results,
+            "scans_per_cpu_s_best": {k: max(v) for k, v in cpu.items()},
+            "load_average_1min_at_end": _loadavg(),
             "rosbags_raw_messages_per_s_best": max(msgs_per_s),
             "target_scans_per_s": 20_000,
             "machine": {
@@ -219,6 +221,15 @@ def run_bench(
         }
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _loadavg() -> float | None:
+    import os
+
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return None
 
 
 def _cpus() -> int:
@@ -246,16 +257,18 @@ def run(args: argparse.Namespace) -> int:
         f"replay benchmark: {result['scans']} scans x {result['beams']} beams, "
         f"model {result['model']}, best of {result['repeats']}"
     )
-    print(f"  rosbags raw read     {result['rosbags_raw_messages_per_s_best']:>10,.0f} msgs/s")
+    print(f"  rosbags raw read       {result['rosbags_raw_messages_per_s_best']:>10,.0f} msgs/s")
     for key, label in (
-        ("read_raw", "rosbags raw read"),
+        ("read_raw", "rosbags raw read, all"),
         ("read_decode", "read + rosbags decode"),
         ("replay_core", "replay (csv+json)"),
         ("replay_bag", "replay (+MCAP bag)"),
         ("replay_full", "replay (all outputs)"),
     ):
-        print(f"  {label:<20} {best[key]:>10,.0f} scans/s")
-    print(f"  target               {result['target_scans_per_s']:>10,} scans/s (replay core)")
+        per_cpu = result["scans_per_cpu_s_best"][key]
+        print(f"  {label:<22} {best[key]:>10,.0f} scans/s  ({per_cpu:>9,.0f} per CPU-second)")
+    print(f"  target                 {result['target_scans_per_s']:>10,} scans/s (replay core)")
+    print(f"  load average (1 min)   {result['load_average_1min_at_end']}")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=2) + "\n")
