@@ -25,7 +25,7 @@ BEAM = (235, 120, 110)
 HIT = (200, 40, 40)
 SECTOR = (60, 170, 90)
 GOAL = (20, 160, 60)
-TRAIL = (120, 150, 230)
+TRAIL = (30, 60, 160)
 MOVING = (240, 150, 30)
 
 
@@ -88,10 +88,6 @@ def render_world(
     for cx, cy in sim.mov_pos[i] if sim.n_moving else []:
         r = sim.config.moving_obstacle_radius_m
         draw.ellipse([px(cx - r, cy + r), px(cx + r, cy - r)], fill=MOVING)
-    # trajectory
-    trail = sim.trajectories[i]
-    if len(trail) > 1:
-        draw.line([px(x, y) for x, y in trail], fill=TRAIL, width=2)
     # goal
     gx, gy = sim.goal[i]
     tol = sim.config.goal_tolerance_m
@@ -121,6 +117,10 @@ def render_world(
             for t in np.linspace(0, 1, 6)
         ]
         draw.line([px(sx, sy), *[px(*p) for p in arc], px(sx, sy)], fill=SECTOR, width=2)
+    # trajectory
+    trail = sim.trajectories[i]
+    if len(trail) > 1:
+        draw.line([px(x, y) for x, y in trail], fill=TRAIL, width=3)
     # robot footprint and heading
     robot = w.robot
     c, sn = math.cos(yaw), math.sin(yaw)

@@ -1,0 +1,116 @@
+"""Regenerate the simulator figures in docs/img (run from the repository root).
+
+    .venv/bin/python docs/img/make_sim_figures.py
+
+Needs ../shared/data/maps for the map figures (skipped without it).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from mapless.sim.env import make_env
+from mapless.sim.policies import goal_seeking_policy
+from mapless.sim.render import render_world
+
+OUT = Path("docs/img")
+MAPS = Path("../shared/data/maps")
+
+
+def frame_after(
+    scenario: str, seed: int, steps: int, size: int = 300, **config: object
+) -> np.ndarray:
+    env = make_env(scenario, render_mode="rgb_array", **config)
+    obs, _ = env.reset(seed=seed)
+    policy = goal_seeking_policy()
+    for _ in range(steps):
+        obs, _r, term, trunc, _i = env.step(policy(obs))
+        if term or trunc:
+            break
+    return render_world(env.sim, 0, size=size)
+
+
+def scenarios_png() -> None:
+    panels = [
+        ("paper", frame_after("paper", 1, 25)),
+        ("easy", frame_after("easy", 2, 10)),
+        ("procedural (train)", frame_after("procedural", 3, 30)),
+        ("procedural (test)", frame_after("procedural", 4, 30, split="test")),
+    ]
+    tb3 = MAPS / "turtlebot3_world" / "map.yaml"
+    if tb3.exists():
+        panels.append(("map: turtlebot3_world", frame_after("map", 0, 40, map_yaml=str(tb3))))
+    depot = MAPS / "nav2" / "depot.yaml"
+    if depot.exists():
+        panels.append(("map: nav2 depot", frame_after("map", 1, 40, map_yaml=str(depot))))
+    size = panels[0][1].shape[0]
+    cols = 3
+    rows = (len(panels) + cols - 1) // cols
+    sheet = Image.new("RGB", (cols * size, rows * (size + 18)), (255, 255, 255))
+    draw = ImageDraw.Draw(sheet)
+    for k, (title, img) in enumerate(panels):
+        x, y = (k % cols) * size, (k // cols) * (size + 18)
+        draw.text((x + 6, y + 3), title, fill=(0, 0, 0))
+        sheet.paste(Image.fromarray(img), (x, y + 18))
+    sheet.save(OUT / "sim_scenarios.png", optimize=True)
+
+
+def gifs() -> None:
+    runs = [
+        ["--scenario", "procedural", "--seed", "3", "--out", str(OUT / "sim_procedural.gif")],
+    ]
+    tb3 = MAPS / "turtlebot3_world" / "map.yaml"
+    if tb3.exists():
+        runs.append(
+            [
+                "--scenario",
+                "map",
+                "--map-yaml",
+                str(tb3),
+                "--seed",
+                "0",
+                "--out",
+                str(OUT / "sim_map_turtlebot3_world.gif"),
+            ]
+        )
+    willow = MAPS / "willow_garage" / "willow-2010-02-18-0.10.yaml"
+    if willow.exists():
+        runs.append(
+            [
+                "--scenario",
+                "map",
+                "--map-yaml",
+                str(willow),
+                "--seed",
+                "0",
+                "--frame-stride",
+                "3",
+                "--out",
+                str(OUT / "sim_map_willow_garage.gif"),
+            ]
+        )
+    for args in runs:
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "mapless.runtime.cli",
+                "sim",
+                "--policy",
+                "heuristic",
+                "--size",
+                "360",
+                *args,
+            ],
+            check=True,
+        )
+
+
+if __name__ == "__main__":
+    scenarios_png()
+    gifs()
