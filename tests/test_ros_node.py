@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
+pytest.importorskip("onnx")  # the test policies are written with onnx.helper
 
 from conftest import BAGS, require_shared
 
@@ -208,6 +209,7 @@ def assert_outputs_consistent(ep: RosEndpoint) -> None:
 
 def read_bag_scans(path: Path) -> list[Any]:
     """Every LaserScan on /scan in a shared bag (ROS 1 or ROS 2, no type definitions needed)."""
+    pytest.importorskip("rosbags")
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
