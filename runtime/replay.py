@@ -936,6 +936,10 @@ def summarize_steps(
 # --------------------------------------------------------------------------- plots
 
 
+#: Plots of longer bags show every k-th scan, keeping at most this many.
+PLOT_MAX_POINTS = 20_000
+
+
 def write_plots(table: StepTable, out: Path, title: str) -> list[str]:
     """Write sectors.png, commands.png (and trajectory.png with poses); return the names."""
     import matplotlib
@@ -943,7 +947,11 @@ def write_plots(table: StepTable, out: Path, title: str) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    c = table.column
+    stride = max(1, table.n // PLOT_MAX_POINTS)  # long bags: every stride-th scan
+
+    def c(name: str) -> npt.NDArray[Any]:
+        return table.column(name)[::stride]
+
     t = (c("bag_time_ns") - c("bag_time_ns")[0]) * 1e-9
     written = []
 
@@ -1547,8 +1555,20 @@ def _replay_into(
         + (["replay_bag"] if opts.write_bag else []),
         "wall_s": time.perf_counter() - wall0,
     }
-    (tmp / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    return summary
+    safe: dict[str, Any] = json_safe(summary)
+    (tmp / "summary.json").write_text(json.dumps(safe, indent=2) + "\n")
+    return safe
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with NaN and ±inf floats replaced by None (strict JSON), recursively."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    return value
 
 
 def _bag_name(path: Path) -> str:
@@ -1590,7 +1610,7 @@ def replay_bags(
         s["model"] = _describe_model(model, policy)
         summaries.append(s)
     index = {"out_dir": str(out), "bags": summaries}
-    (out / "index.json").write_text(json.dumps(index, indent=2, allow_nan=False) + "\n")
+    (out / "index.json").write_text(json.dumps(json_safe(index), indent=2) + "\n")
     return index
 
 
