@@ -48,8 +48,9 @@ def write_onnx_policy(
     layers: list[tuple[np.ndarray, np.ndarray]],
     contract: Contract | None = None,
     architecture: str = "test-mlp",
+    activation: str = "Tanh",
 ) -> Path:
-    """An ONNX policy obs → tanh(W·x + b) per layer → action, with mapless metadata.
+    """An ONNX policy obs → activation(W·x + b) per layer → action, with mapless metadata.
 
     The metadata is what ``mapless export`` writes and :class:`OnnxPolicy` checks, so the node
     loads it exactly like a shipped policy.
@@ -63,7 +64,7 @@ def write_onnx_policy(
         out = "action" if k == len(layers) - 1 else f"h{k}"
         nodes += [
             helper.make_node("Gemm", [x, f"w{k}", f"b{k}"], [f"z{k}"]),
-            helper.make_node("Tanh", [f"z{k}"], [out]),
+            helper.make_node(activation, [f"z{k}"], [out]),
         ]
         inits += [
             numpy_helper.from_array(np.asarray(w, np.float32), f"w{k}"),
@@ -512,6 +513,23 @@ def test_bad_scans_get_zero_commands_and_a_reason(
                 assert (v, w) == (0.0, 0.0)
     finally:
         node.stop()
+
+
+@pytest.mark.timeout(60)
+def test_a_policy_returning_nan_gets_a_zero_command(tmp_path: Path, domain_id: int) -> None:
+    # sqrt(0·obs − 1) = NaN for every state: a broken export, as the node must survive it.
+    broken = write_onnx_policy(
+        tmp_path / "nan.onnx", [(np.zeros((14, 2)), -np.ones(2))], activation="Sqrt"
+    )
+    with RosEndpoint(domain_id) as endpoint:
+        node = start_node(broken, domain_id, endpoint, goal_x=3.0, goal_y=1.0)
+        try:
+            answer = Stepper(endpoint).until(lambda s: s["fault"] == "policy_error")
+            assert answer["state"] == "fault" and "expected 2 finite numbers" in answer["detail"]
+            assert_zero(answer)
+            assert_outputs_consistent(endpoint)
+        finally:
+            node.stop()
 
 
 # --------------------------------------------------------------------------- shutdown, startup
