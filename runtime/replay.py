@@ -60,7 +60,7 @@ from mapless.runtime.controller import (
     yaw_from_quaternion,
 )
 from mapless.runtime.errors import MaplessRuntimeError
-from mapless.runtime.version import __version__
+from mapless.runtime.version import REPO_ROOT, __version__
 
 logger = logging.getLogger(__name__)
 
@@ -1571,6 +1571,29 @@ def json_safe(value: Any) -> Any:
     return value
 
 
+#: The repository's own example recording (simulator, MCAP, 100 scans).
+EXAMPLE_BAG = REPO_ROOT / "tests" / "fixtures" / "example_bag"
+#: The real recordings next to the repository (../shared/data/bags), when present.
+SHARED_BAGS = (
+    REPO_ROOT.parent / "shared" / "data" / "bags" / "neato-real-comprobo24" / "obstacle-avoider",
+    REPO_ROOT.parent / "shared" / "data" / "bags" / "tb3-gazebo-walker" / "walker_bag",
+    REPO_ROOT.parent
+    / "shared"
+    / "data"
+    / "bags"
+    / "hokuyo-real-leg-tracker"
+    / "demo_stationary_simple_environment.bag",
+)
+
+
+def demo_bags(include_shared: bool = True) -> list[Path]:
+    """The example bag, plus the real recordings in ../shared/data/bags that exist."""
+    bags = [EXAMPLE_BAG] if EXAMPLE_BAG.exists() else []
+    if include_shared:
+        bags += [p for p in SHARED_BAGS if p.exists()]
+    return bags
+
+
 def _bag_name(path: Path) -> str:
     return path.stem if path.suffix == ".bag" else path.name
 
@@ -1616,17 +1639,29 @@ def replay_bags(
 
 __all__ = [
     "CMD_HOLD_S",
+    "EXAMPLE_BAG",
     "FIXED_GOAL_NO_ODOM",
     "POLICY_TOPICS",
+    "SHARED_BAGS",
     "BagTopics",
     "ReplayOptions",
     "StepTable",
     "TopicInfo",
+    "align_recorded",
     "bag_storage",
     "bag_topics",
+    "cdr_float64_array",
+    "cdr_string",
+    "cdr_twist",
     "command_agreement",
     "csv_columns",
+    "decode_odom_pose",
+    "decode_scan",
+    "decode_twist",
+    "demo_bags",
+    "json_safe",
     "latency_percentiles",
+    "mount_yaw_from_tf",
     "open_bag",
     "replay_bag",
     "replay_bags",

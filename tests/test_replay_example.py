@@ -121,3 +121,10 @@ def test_replaying_the_recording_policy_reproduces_its_commands(tmp_path: Path) 
     assert agreement["angular_mae"] < 1e-6 and agreement["linear_mae"] < 1e-6
     assert agreement["angular_sign_agreement"] == 1.0
     assert agreement["angular_correlation"] > 0.999999
+
+
+def test_demo_bags_lists_the_example_first() -> None:
+    from mapless.runtime.replay import EXAMPLE_BAG, SHARED_BAGS, demo_bags
+
+    assert demo_bags(include_shared=False) == [EXAMPLE_BAG] and EXAMPLE_BAG == EXAMPLE
+    assert demo_bags() == [EXAMPLE, *(p for p in SHARED_BAGS if p.exists())]
