@@ -62,6 +62,9 @@ class PPOConfig:
         max_grad_norm: global gradient-norm clip.
         target_kl: stop the epochs early when approx-KL exceeds this (None: never).
         adam_eps: Adam epsilon.
+        reward_scale: rewards are multiplied by this before GAE (value targets are in
+            scaled units; logged returns are not scaled). Use ~0.01 for the paper's reward,
+            whose terms are in the hundreds.
     """
 
     num_envs: int = 64
@@ -80,6 +83,7 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     target_kl: float | None = None
     adam_eps: float = 1e-5
+    reward_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.num_envs < 1 or self.num_steps < 1:

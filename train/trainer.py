@@ -263,7 +263,7 @@ class Trainer:
         steps = collect_rollout(self.env, self.model, self.rollout, self.buffer)
         t1 = time.perf_counter()
         advantages, returns = compute_gae(
-            self.buffer.rewards,
+            self.buffer.rewards * np.float32(ppo.reward_scale),
             self.buffer.values,
             self.buffer.next_values,
             self.buffer.terminations,
