@@ -148,18 +148,21 @@ class StartGoalSampler:
         self.centers = layout.cell_centers().reshape(-1, 2)[self.clear_idx]
         self.factor = max(1, round(0.1 / layout.grid_res))
         self.coarse = coarsen(self.clear, self.factor)
-        # Layouts used for many episodes (paper, easy) cache the path-length field of each
-        # start cell, so that after warm-up a non-line-of-sight goal costs one lookup.
-        self.cache_fields = cache_fields and self.coarse.size <= 60_000
-        self.max_fields = max(16, self.FIELD_CACHE_BYTES // max(4 * self.coarse.size, 1))
+        # Layouts used for many episodes (paper, easy) cache a coarse (0.2 m) path-length
+        # field per start cell: after warm-up most non-line-of-sight goals cost one lookup.
+        # The coarse test is conservative; when it fails, the exact test below decides.
+        self.field_factor = 2 * self.factor
+        self.field_grid = coarsen(self.clear, self.field_factor)
+        self.cache_fields = cache_fields and self.field_grid.size <= 40_000
+        self.max_fields = max(16, self.FIELD_CACHE_BYTES // max(4 * self.field_grid.size, 1))
         self.fields: OrderedDict[tuple[int, int], npt.NDArray[np.float32]] = OrderedDict()
 
     def _field(self, cell: tuple[int, int]) -> npt.NDArray[np.float32]:
         f = self.fields.get(cell)
         if f is None:
-            res = self.layout.grid_res * self.factor
+            res = self.layout.grid_res * self.field_factor
             max_cost = self.goals.max_path_ratio * self.goals.max_distance_m / res + 2.0
-            f = wavefront(self.coarse, cell, max_cost).astype(np.float32)
+            f = wavefront(self.field_grid, cell, max_cost).astype(np.float32)
             self.fields[cell] = f
             if len(self.fields) > self.max_fields:
                 self.fields.popitem(last=False)
@@ -185,14 +188,15 @@ class StartGoalSampler:
             return True
         budget = self.goals.max_path_ratio * d
         if self.cache_fields:
-            res = self.layout.grid_res * self.factor
+            res = self.layout.grid_res * self.field_factor
             ox, oy = self.layout.grid_origin
-            h, w = self.coarse.shape
+            h, w = self.field_grid.shape
             sr, sc = int((start[1] - oy) // res), int((start[0] - ox) // res)
             gr, gc = int((goal[1] - oy) // res), int((goal[0] - ox) // res)
-            if not (0 <= sr < h and 0 <= sc < w and 0 <= gr < h and 0 <= gc < w):
-                return False
-            return bool(self._field((sr, sc))[gr, gc] * res <= budget + res)
+            if 0 <= sr < h and 0 <= sc < w and 0 <= gr < h and 0 <= gc < w:
+                # cell centres are within res/√2 of the true start and goal
+                if self._field((sr, sc))[gr, gc] * res + math.sqrt(2.0) * res <= budget:
+                    return True
         # fast sufficient test: one intermediate waypoint with both legs in line of sight
         via = self.centers[
             np.hypot(self.centers[:, 0] - start[0], self.centers[:, 1] - start[1])
