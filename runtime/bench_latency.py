@@ -373,9 +373,19 @@ def worker_main(spec: dict[str, Any]) -> int:
 
     ``spec`` keys: kind (``pipeline``, ``paced`` or ``rss``), model, threads, beams,
     iterations, warmup, rate_hz, duration_s, samples_path (optional .npy for the full
-    pipeline's raw timings), cpus (applied by the bootstrap before any import).
+    pipeline's raw timings), cpus (applied by the bootstrap before any import),
+    sched_fifo (a SCHED_FIFO priority, as ``chrt -f``; needs CAP_SYS_NICE).
     """
     threads = int(spec.get("threads", 1))
+    scheduler = "SCHED_OTHER"
+    if spec.get("sched_fifo"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(spec["sched_fifo"])))
+        except PermissionError:
+            raise MaplessRuntimeError(
+                "SCHED_FIFO is not permitted for this user (needs CAP_SYS_NICE or an rtprio limit)"
+            ) from None
+        scheduler = f"SCHED_FIFO {int(spec['sched_fifo'])}"
     policy = load_policy(spec["model"], threads)
     scans = make_scans(int(spec.get("beams", 360)), seed=int(spec.get("seed", 0)))
     result: dict[str, Any] = {
@@ -386,6 +396,7 @@ def worker_main(spec: dict[str, Any]) -> int:
         "ort_execution_mode": "sequential, thread spinning off (OnnxPolicy defaults)",
         "beams": int(spec.get("beams", 360)),
         "niceness": os.nice(0),
+        "scheduler": scheduler,
     }
     if spec["kind"] == "paced":
         result["paced"] = measure_paced(
@@ -545,6 +556,17 @@ def _json_subprocess(
     return data
 
 
+def _fifo_allowed() -> bool:
+    """Whether this process may use SCHED_FIFO (root, CAP_SYS_NICE or an rtprio limit)."""
+    try:
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    except (ImportError, OSError, ValueError):
+        soft = 0
+    return os.geteuid() == 0 or soft >= 10
+
+
 def _available(module: str) -> bool:
     try:
         return importlib.util.find_spec(module) is not None
@@ -645,6 +667,13 @@ def run_suite(
                 cpus=two,
                 threads=2,
             )
+        if _fifo_allowed():
+            condition(
+                "idle_1core_fifo",
+                "idle, one core, SCHED_FIFO 10 (chrt -f 10): no preemption by other processes",
+                cpus=one,
+                sched_fifo=10,
+            )
         condition("beams_720", "idle, one core, 720-beam scans", cpus=one, beams=720)
         # Both architectures at batch 1: the model under test plus a synthetic other one.
         arch = report["model"]["arch"]
@@ -693,6 +722,15 @@ def run_suite(
                         report["conditions"][name]["load"] = True
                         report["conditions"][name]["load_processes"] = len(pids)
                         report["conditions"][name]["load_niceness_added"] = niceness
+                    if not niceness and _fifo_allowed():
+                        condition(
+                            "load_2core_fifo",
+                            "two busy cores, load at the benchmark's nice but the benchmark "
+                            "SCHED_FIFO 10 (chrt -f 10), 1 intra-op thread",
+                            cpus=two,
+                            sched_fifo=10,
+                        )
+                        report["conditions"]["load_2core_fifo"]["load"] = True
                     name = f"paced_50hz_load{suffix}"
                     say(f"latency: {name} for {duration:g} s")
                     paced = run_worker(
@@ -708,6 +746,21 @@ def run_suite(
                     paced["load_niceness_added"] = niceness
                     paced["description"] = f"50 Hz on two busy cores, {priority}"
                     report["paced"][name] = paced
+                    if not niceness and _fifo_allowed():
+                        say("latency: paced_50hz_load_fifo")
+                        paced = run_worker(
+                            {
+                                "kind": "paced",
+                                "model": str(model),
+                                "rate_hz": 50.0,
+                                "duration_s": duration,
+                                "cpus": two or one,
+                                "sched_fifo": 10,
+                            },
+                        )
+                        paced["load"] = True
+                        paced["description"] = "50 Hz on two busy cores, benchmark SCHED_FIFO 10"
+                        report["paced"]["paced_50hz_load_fifo"] = paced
         say("latency: runtime-only peak RSS")
         report["rss"] = _rss(model, rss_python)
         if torch_eager and _available("torch"):
