@@ -97,6 +97,10 @@ REPLAY_BATCH = 1024
 
 _STATES = list(ControllerState)
 _FAULTS = list(Fault)
+_STATE_VALUES = [x.value for x in _STATES]
+_FAULT_VALUES = [x.value for x in _FAULTS]
+_STATE_INDEX = {x: k for k, x in enumerate(_STATES)}
+_FAULT_INDEX = {x: k for k, x in enumerate(_FAULTS)}
 
 
 # --------------------------------------------------------------------------- rosbags access
@@ -459,7 +463,7 @@ _POSE = struct.Struct("<7d")
 _TWIST = struct.Struct("<6d")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class DecodedScan:
     """The LaserScan fields the contract reads, plus the header (a LaserScanLike)."""
 
@@ -506,6 +510,8 @@ def _trailing_ok(raw: bytes | memoryview, end: int, pad: int) -> bool:
 
 def decode_scan(raw: bytes | memoryview, ros1: bool) -> DecodedScan | None:
     """A serialized sensor_msgs/LaserScan, or None when it is not in the expected layout."""
+    if not ros1:
+        return _decode_scan_cdr(raw)
     base = _start(raw, ros1)
     if base < 0:
         return None
@@ -527,12 +533,54 @@ def decode_scan(raw: bytes | memoryview, ros1: bool) -> DecodedScan | None:
     return DecodedScan(a_min, a_max, a_inc, r_min, r_max, ranges, frame, stamp)
 
 
+def _decode_scan_cdr(raw: bytes | memoryview) -> DecodedScan | None:
+    """:func:`decode_scan` for ROS 2 CDR, written out because it runs for every scan."""
+    size = len(raw)
+    if size < 16 or raw[0] != 0 or raw[1] != 1:
+        return None
+    try:
+        sec, nsec, n = _HEADER.unpack_from(raw, 4)
+        end = 16 + n
+        if end > size:
+            return None
+        frame = str(raw[16 : end - 1], "utf-8", "replace") if n else ""
+        pos = 4 + ((end - 1) & -4)  # align to 4 after the CDR header: 4 + ceil4(end - 4)
+        a_min, a_max, a_inc, _, _, r_min, r_max, count = _SCAN_FIELDS.unpack_from(raw, pos)
+        pos += 32
+        stop = pos + 4 * count
+        if stop + 4 > size:
+            return None
+        (n_int,) = _U32.unpack_from(raw, stop)
+        end = stop + 4 + 4 * n_int
+        if not end <= size <= end + 3:
+            return None
+        ranges = np.frombuffer(raw, dtype="<f4", count=count, offset=pos)
+    except struct.error:
+        return None
+    return DecodedScan(a_min, a_max, a_inc, r_min, r_max, ranges, frame, sec + 1e-9 * nsec)
+
+
 #: nav_msgs/Odometry after child_frame_id: pose 7 + 36 doubles, twist 6 + 36 doubles.
 _ODOM_TAIL = 8 * (7 + 36 + 6 + 36)
 
 
 def decode_odom_pose(raw: bytes | memoryview, ros1: bool) -> tuple[float, float, float] | None:
     """x, y, yaw of a serialized nav_msgs/Odometry, or None when not in the expected layout."""
+    if not ros1:  # ROS 2 CDR written out, as it runs for every odometry message
+        size = len(raw)
+        if size < 16 or raw[0] != 0 or raw[1] != 1:
+            return None
+        try:
+            n = _HEADER.unpack_from(raw, 4)[2]
+            pos = 4 + ((16 + n - 1) & -4)
+            (m,) = _U32.unpack_from(raw, pos)  # child_frame_id
+            pos = 4 + ((pos + m + 7) & -8)  # after it, aligned to 8: 4 + ceil8(pos + 4 + m - 4)
+            x, y, _, qx, qy, qz, qw = _POSE.unpack_from(raw, pos)
+        except struct.error:
+            return None
+        if not pos + _ODOM_TAIL <= size <= pos + _ODOM_TAIL + 7:
+            return None
+        return x, y, yaw_from_quaternion(qx, qy, qz, qw)
     base = _start(raw, ros1)
     if base < 0:
         return None
@@ -645,8 +693,8 @@ class StepTable:
         c["wheel_radps"][rows] = cmd.wheel_radps
         c["linear_x"][rows] = cmd.linear_x
         c["angular_z"][rows] = cmd.angular_z
-        c["state"][rows] = [_STATES.index(x) for x in batch.states]
-        c["fault"][rows] = [_FAULTS.index(x) for x in batch.faults]
+        c["state"][rows] = [_STATE_INDEX[x] for x in batch.states]
+        c["fault"][rows] = [_FAULT_INDEX[x] for x in batch.faults]
         c["pose"][rows] = poses
         c["goal_distance_m"][rows] = batch.goal_distance_m
         c["inference_s"][rows] = batch.inference_s
@@ -659,11 +707,11 @@ class StepTable:
 
     def states(self) -> list[str]:
         """Controller state per step, as its string value."""
-        return [_STATES[k].value for k in self.column("state").tolist()]
+        return [_STATE_VALUES[k] for k in self.column("state").tolist()]
 
     def faults(self) -> list[str]:
         """Fault reason per step ("" when none)."""
-        return [_FAULTS[k].value for k in self.column("fault").tolist()]
+        return [_FAULT_VALUES[k] for k in self.column("fault").tolist()]
 
 
 def csv_columns() -> list[str]:
@@ -1444,7 +1492,7 @@ def _replay_into(
                         continue
                     odom = odom_pose(msg)
                 odom_count += 1
-                if all(math.isfinite(v) for v in odom):
+                if math.isfinite(odom[0]) and math.isfinite(odom[1]) and math.isfinite(odom[2]):
                     pose, pose_s = odom, t_ns * 1e-9
                 else:
                     bad_odom += 1

@@ -70,9 +70,11 @@ def test_fast_decoding_matches_rosbags_on_written_bags(storage: str, tmp_path: P
     messages = simple_bag_messages(store, n_scans=6, beams=361) + simple_bag_messages(
         store, n_scans=4, beams=7, t0_ns=1_800_000_000_000_000_000, cmd="stamped"
     )
-    for m in messages:  # frame ids of every length exercise the alignment padding
-        if m.msgtype in (LASER_SCAN, TWIST_STAMPED):
-            m.msg.header.frame_id = "x" * (m.t_ns // 200_000_000 % 7)
+    for k, m in enumerate(messages):  # frame ids of every length exercise the alignment
+        if m.msgtype in (LASER_SCAN, TWIST_STAMPED, ODOMETRY):
+            m.msg.header.frame_id = "x" * (k % 9)
+        if m.msgtype == ODOMETRY:
+            m.msg.child_frame_id = "y" * (k // 3 % 11)
     if storage == "ros1":
         messages = [m for m in messages if m.msgtype != TWIST_STAMPED]  # one type per topic
         bag = write_ros1_bag(tmp_path / "b.bag", messages)
