@@ -21,6 +21,7 @@ from mapless.runtime.contract import ACTION_DIM, STATE_DIM
 from mapless.sim.config import SimConfig
 from mapless.sim.core import BatchSim
 from mapless.sim.errors import SimError
+from mapless.sim.parallel import LocalPart, RemotePart
 
 RENDER_FPS = 5
 
@@ -130,11 +131,19 @@ class NavVecEnv(
         num_envs: int = 16,
         config: SimConfig | None = None,
         render_mode: str | None = None,
+        num_workers: int = 1,
         **kw: Any,
     ) -> None:
         self.config = config if config is not None else SimConfig.from_kwargs(**kw)
         self.num_envs = int(num_envs)
-        self.sim = BatchSim(self.config, self.num_envs)
+        if num_workers < 1 or num_workers > self.num_envs:
+            raise SimError(f"num_workers must be in 1..num_envs, got {num_workers}")
+        # env slices: this process steps the first, worker processes the others
+        sizes = [len(a) for a in np.array_split(np.arange(self.num_envs), num_workers)]
+        self.parts: list[LocalPart | RemotePart] = [LocalPart(self.config, sizes[0])]
+        self.parts += [RemotePart(self.config, k) for k in sizes[1:]]
+        self.offsets = np.cumsum([0, *sizes])
+        self.sim = self.parts[0].sim  # type: ignore[union-attr]
         self.render_mode = render_mode
         self.sim.record_trajectories = render_mode is not None
         self.single_observation_space, self.single_action_space = _spaces(self.sim)
@@ -152,27 +161,28 @@ class NavVecEnv(
         options: dict[str, Any] | None = None,
     ) -> tuple[npt.NDArray[np.float32], dict[str, Any]]:
         n = self.num_envs
+        seeds: list[int | None] | None
         if seed is None:
-            seeds: list[int | None] = [None] * n if not self._started else []
+            seeds = [None] * n if not self._started else None
         elif isinstance(seed, int | np.integer):
             seeds = [int(seed) + i for i in range(n)]
         else:
             seeds = list(seed)
             if len(seeds) != n:
                 raise SimError(f"reset(seed=list) needs {n} seeds, got {len(seeds)}")
-        if seeds:
-            for i, s in enumerate(seeds):
-                rng, _ = seeding.np_random(s)
-                self.sim.seed_env(i, rng)
         if seed is not None or not self._started:
             self._np_random, _ = seeding.np_random(seeds[0] if seeds else None)
-        obs = self.sim.reset_envs(np.arange(n))
+        results = [
+            part.reset(None if seeds is None else seeds[lo:hi])
+            for part, lo, hi in zip(self.parts, self.offsets[:-1], self.offsets[1:], strict=True)
+        ]
         self._started = True
+        obs = np.concatenate([r[0] for r in results])
         info = {
             "episode_outcome": np.zeros(n, dtype=np.int64),
             "episode_return": np.zeros(n),
             "episode_length": np.zeros(n, dtype=np.int64),
-            "goal_distance": self.sim.distance.copy(),
+            "goal_distance": np.concatenate([r[1] for r in results]),
         }
         return obs, info
 
@@ -187,17 +197,28 @@ class NavVecEnv(
     ]:
         if not self._started:
             raise SimError("call reset() before step()")
-        obs, reward, terminated, truncated, info = self.sim.step(actions)
-        done = np.flatnonzero(terminated | truncated)
-        info["_final_obs"] = np.zeros(self.num_envs, dtype=bool)
-        if done.size:
+        a = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, 2)
+        bounds = list(zip(self.offsets[:-1], self.offsets[1:], strict=True))
+        for part, (lo, hi) in list(zip(self.parts, bounds, strict=True))[1:]:
+            part.step_async(a[lo:hi])  # workers start first ...
+        outs = [self.parts[0].step(a[bounds[0][0] : bounds[0][1]])]  # ... while we step ours
+        outs += [part.step_wait() for part in self.parts[1:]]
+        if len(outs) == 1:
+            obs, reward, terminated, truncated, info, done, final_rows = outs[0]
+        else:
+            obs = np.concatenate([o[0] for o in outs])
+            reward = np.concatenate([o[1] for o in outs])
+            terminated = np.concatenate([o[2] for o in outs])
+            truncated = np.concatenate([o[3] for o in outs])
+            info = {k: np.concatenate([o[4][k] for o in outs]) for k in outs[0][4]}
+            done = np.concatenate([o[5] for o in outs])
+            final_rows = np.concatenate([o[6] for o in outs])
+        info["_final_obs"] = done.copy()
+        if done.any():
             final_obs = np.empty(self.num_envs, dtype=object)
-            for i in done.tolist():
-                final_obs[i] = obs[i].copy()
+            for row, i in zip(final_rows, np.flatnonzero(done).tolist(), strict=True):
+                final_obs[i] = row
             info["final_obs"] = final_obs
-            info["_final_obs"][done] = True
-            obs = obs.copy()
-            obs[done] = self.sim.reset_envs(done)
         return obs, reward, terminated, truncated, info
 
     def render(self) -> npt.NDArray[np.uint8] | None:
@@ -208,7 +229,8 @@ class NavVecEnv(
         return render_world(self.sim, 0)
 
     def close_extras(self, **kwargs: Any) -> None:
-        return None
+        for part in self.parts:
+            part.close()
 
 
 def make_env(scenario: str = "paper", render_mode: str | None = None, **config: Any) -> NavEnv:
@@ -217,7 +239,20 @@ def make_env(scenario: str = "paper", render_mode: str | None = None, **config: 
 
 
 def make_vec_env(
-    scenario: str = "paper", num_envs: int = 16, render_mode: str | None = None, **config: Any
+    scenario: str = "paper",
+    num_envs: int = 16,
+    render_mode: str | None = None,
+    num_workers: int = 1,
+    **config: Any,
 ) -> NavVecEnv:
-    """A natively batched vector env of ``num_envs`` worlds (SAME_STEP autoreset)."""
-    return NavVecEnv(num_envs, SimConfig.from_kwargs(scenario, **config), render_mode=render_mode)
+    """A natively batched vector env of ``num_envs`` worlds (SAME_STEP autoreset).
+
+    ``num_workers=2`` steps the second half of the worlds in a worker process (the second
+    core); results are identical to ``num_workers=1``. Call ``close()`` when done.
+    """
+    return NavVecEnv(
+        num_envs,
+        SimConfig.from_kwargs(scenario, **config),
+        render_mode=render_mode,
+        num_workers=num_workers,
+    )

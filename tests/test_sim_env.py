@@ -150,3 +150,23 @@ def test_bad_options_name_what_is_wrong() -> None:
         make_env("paper", sensor="kinect")
     with pytest.raises(SimError, match="reset"):
         make_env("paper").step(np.zeros(2, np.float32))
+
+
+def test_worker_process_gives_identical_results() -> None:
+    n, steps = 6, 60
+    actions = np.random.default_rng(3).uniform(0, 1, size=(steps, n, 2)).astype(np.float32)
+    out = {}
+    for workers in (1, 2):
+        venv = make_vec_env("easy", num_envs=n, num_workers=workers)
+        try:
+            obs, _ = venv.reset(seed=11)
+            seq = [obs]
+            finals = 0
+            for t in range(steps):
+                obs, rew, _term, _trunc, info = venv.step(actions[t])
+                seq.append(np.concatenate([obs, rew[:, None]], axis=1))
+                finals += int(info["_final_obs"].sum())
+            out[workers] = (np.concatenate(seq[1:]), finals)
+        finally:
+            venv.close()
+    assert np.array_equal(out[1][0], out[2][0]) and out[1][1] == out[2][1]
