@@ -762,13 +762,13 @@ def write_steps_csv(table: StepTable, path: Path) -> None:
     c = table.column
     t0 = int(c("bag_time_ns")[0]) if n else 0
     # (format, column getter) in csv_columns() order, after step and bag_time_ns.
-    numeric: list[tuple[str, npt.NDArray[Any]]] = [
+    before: list[tuple[str, npt.NDArray[Any]]] = [
         ("%.6f", ((c("bag_time_ns") - t0) * 1e-9)[:, None]),
         ("%.6f", c("header_stamp_s")[:, None]),
         ("%d", c("n_beams")[:, None]),
         ("%.6g", c("sectors")),
-        ("%d", c("blind")),
-        ("%d", c("scan_fault")[:, None]),
+    ]
+    after: list[tuple[str, npt.NDArray[Any]]] = [
         ("%.7g", c("obs")),
         ("%.7g", c("raw_action")),
         ("%.9g", c("action")),
@@ -783,25 +783,47 @@ def write_steps_csv(table: StepTable, path: Path) -> None:
         ("%.9g", c("recorded")),
         ("%.3f", (c("inference_s") * 1e6)[:, None]),
     ]
-    head_fmt = ",".join(",".join([f] * a.shape[1]) for f, a in numeric)
-    tail_fmt = ",".join(",".join([f] * a.shape[1]) for f, a in tail)
-    # step and bag time (ns, beyond float64's exact integers) are formatted from ints.
-    row_fmt = "%d,%d," + head_fmt + ",%s,%s," + tail_fmt + "\n"
+
+    def fmt(columns: list[tuple[str, npt.NDArray[Any]]]) -> str:
+        return ",".join(",".join([f] * a.shape[1]) for f, a in columns)
+
+    # step and bag time (ns, beyond float64's exact integers) are formatted from ints; the 9
+    # blind flags and scan_fault as one of 1024 precomputed strings.
+    row_fmt = f"%d,%d,{fmt(before)},%s,{fmt(after)},%s,%s,{fmt(tail)}\n"
+    flag_bits = c("blind").astype(np.int64) @ (1 << np.arange(N_SECTORS)) + (
+        c("scan_fault").astype(np.int64) << N_SECTORS
+    )
     states = table.states()
     faults = table.faults()
     with path.open("w", encoding="utf-8", newline="") as f:
         f.write(",".join(csv_columns()) + "\n")
         for a in range(0, n, CSV_CHUNK):
             b = min(a + CSV_CHUNK, n)
-            heads = np.hstack([x[a:b].astype(np.float64) for _, x in numeric]).tolist()
+            pre = np.hstack([x[a:b].astype(np.float64) for _, x in before]).tolist()
+            post = np.hstack([x[a:b].astype(np.float64) for _, x in after]).tolist()
             tails = np.hstack([x[a:b].astype(np.float64) for _, x in tail]).tolist()
             times = c("bag_time_ns")[a:b].tolist()
+            flags = [_FLAG_TEXT[k] for k in flag_bits[a:b].tolist()]
             f.write(
                 "".join(
-                    row_fmt % (a + k, times[k], *heads[k], states[a + k], faults[a + k], *tails[k])
+                    row_fmt
+                    % (
+                        a + k,
+                        times[k],
+                        *pre[k],
+                        flags[k],
+                        *post[k],
+                        states[a + k],
+                        faults[a + k],
+                        *tails[k],
+                    )
                     for k in range(b - a)
                 )
             )
+
+
+#: "b0,...,b8,scan_fault" for each 10-bit pattern of the blind flags and scan_fault.
+_FLAG_TEXT = [",".join(str((k >> j) & 1) for j in range(N_SECTORS + 1)) for k in range(1024)]
 
 
 # --------------------------------------------------------------------------- summary

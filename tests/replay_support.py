@@ -348,6 +348,7 @@ def recompute_summary(steps: dict[str, list[str]]) -> dict[str, Any]:
         "faults": faults,
         "n_scan_faults": int((floats(steps["scan_fault"]) > 0).sum()),
         "blind_sector_rate": float(blind[valid].mean()) if valid.any() else None,
+        "blind_sector_rate_per_sector": blind[valid].mean(axis=0).tolist() if valid.any() else None,
         "linear_mean": float(v.mean()),
         "angular_max": float(w.max()),
         "inference_p50": float(np.median(inf_us)) if inf_us.size else None,

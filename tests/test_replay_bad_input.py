@@ -178,6 +178,8 @@ def test_odd_scans_become_faults_not_errors(store, tmp_path: Path) -> None:  # t
     """Scans a driver may send: 'no return' as 0.0 everywhere, a field of view that misses
     the frontal sectors, no beams at all. The controller stops on each and says why."""
     t0 = 10**18
+    right_half_nan = np.full(360, 2.0)
+    right_half_nan[270:] = np.nan  # bearings -90..-1 degrees: sectors 0-3 see nothing
     scans = [
         laser_scan(store, t0, np.zeros(360)),  # 0.0 = no return on every beam
         laser_scan(
@@ -190,6 +192,7 @@ def test_odd_scans_become_faults_not_errors(store, tmp_path: Path) -> None:  # t
         laser_scan(store, t0 + 4 * 10**8, np.zeros(0)),  # no beams
         laser_scan(store, t0 + 6 * 10**8, np.full(360, np.nan)),
         laser_scan(store, t0 + 8 * 10**8, np.full(360, 2.0)),  # a good one
+        laser_scan(store, t0 + 10 * 10**8, right_half_nan),  # blind on the right only
     ]
     messages = [
         Message("/scan", "sensor_msgs/msg/LaserScan", t0 + k * 2 * 10**8 + 1, s)
@@ -201,7 +204,7 @@ def test_odd_scans_become_faults_not_errors(store, tmp_path: Path) -> None:  # t
     bag = write_ros2_bag(tmp_path / "odd", messages)
     summary = replay_bag(bag, GoalSeekingStub(), tmp_path / "out", ReplayOptions(goal=(3.0, 0)))
     assert summary["faults"] == {"no_valid_frontal_beam": 2, "scan_geometry": 1, "scan_invalid": 1}
-    assert summary["n_policy_steps"] == 1
+    assert summary["n_policy_steps"] == 2
     steps = read_steps(tmp_path / "out" / "steps.csv")
     assert steps["fault"] == [
         "no_valid_frontal_beam",
@@ -209,9 +212,17 @@ def test_odd_scans_become_faults_not_errors(store, tmp_path: Path) -> None:  # t
         "scan_invalid",
         "no_valid_frontal_beam",
         "",
+        "",
     ]
     assert steps["sector_0"][2] == "nan" and steps["n_beams"][2] == "0"
-    assert "no beam falls in" in summary["first_fault_detail"] or summary["first_fault_detail"]
+    assert summary["first_fault_detail"] == "no valid beam in the frontal 180°"
+    flags = [
+        [steps[f"blind_{k}"][i] for k in range(9)] + [steps["scan_fault"][i]] for i in range(6)
+    ]
+    assert flags[0] == ["1"] * 10  # every sector blind, and so a scan fault
+    assert flags[4] == ["0"] * 10
+    assert flags[5] == ["1", "1", "1", "1", "0", "0", "0", "0", "0", "0"]
+    assert summary["blind_sector_rate_per_sector"][0] > summary["blind_sector_rate_per_sector"][8]
 
 
 def test_goal_from_end_without_odometry(store, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

@@ -41,6 +41,9 @@ def check_consistent(out: Path) -> dict[str, Any]:
     assert summary["faults"] == again["faults"]
     assert summary["n_scan_faults"] == again["n_scan_faults"]
     assert summary["blind_sector_rate"] == pytest.approx(again["blind_sector_rate"], abs=1e-12)
+    assert summary["blind_sector_rate_per_sector"] == pytest.approx(
+        again["blind_sector_rate_per_sector"], abs=1e-12
+    )
     assert summary["commands"]["linear_x_mps"]["mean"] == pytest.approx(again["linear_mean"])
     assert summary["commands"]["angular_z_radps"]["max"] == pytest.approx(again["angular_max"])
     if again["inference_p50"] is not None:
