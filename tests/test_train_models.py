@@ -86,6 +86,24 @@ def test_actor_critic_shapes_and_no_batchnorm_dropout(arch: str) -> None:
     torch.testing.assert_close(logprob, logprob2)
 
 
+def test_rollout_fast_path_matches_distribution() -> None:
+    torch.manual_seed(5)
+    model = ActorCritic(arch="residual")
+    obs = torch.rand(6, 14)
+    action, logprob, value = model.sample_action_and_value(obs)
+    _, logprob_ref, _, value_ref = model.get_action_and_value(obs, action)
+    torch.testing.assert_close(logprob, logprob_ref)
+    torch.testing.assert_close(value, value_ref)
+    # samples are spread around the mean with the policy's std
+    many = torch.rand(1, 14).expand(20000, 14)
+    samples, _, _ = model.sample_action_and_value(many)
+    std = model.actor_logstd.exp().detach()[0]
+    torch.testing.assert_close(samples.std(0), std, rtol=0.03, atol=0.0)
+    torch.testing.assert_close(
+        samples.mean(0), model.action_mean(many[:1])[0].detach(), rtol=0.0, atol=0.02
+    )
+
+
 def test_vanilla_is_2x64_and_residual_has_skips() -> None:
     vanilla = ActorCritic(arch="vanilla")
     linears = [m for m in vanilla.actor if isinstance(m, nn.Linear)]

@@ -35,6 +35,7 @@ from mapless.runtime.contract import ACTION_DIM, STATE_DIM
 from mapless.train.errors import TrainError
 
 ARCHS = ("residual", "vanilla")
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
@@ -252,6 +253,23 @@ class ActorCritic(nn.Module):
         logprob = dist.log_prob(action).sum(-1)
         entropy = dist.entropy().sum(-1)
         return action, logprob, entropy, self.get_value(obs)
+
+    @torch.no_grad()
+    def sample_action_and_value(
+        self, obs: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Rollout fast path: (raw action sample, logprob, value) with one normalizer pass.
+
+        Same distribution and log-probability as :meth:`get_action_and_value`, without
+        building a ``Normal`` or computing the entropy.
+        """
+        x = self.obs_normalizer(obs)
+        mean = self.actor(x)
+        logstd = self.actor_logstd.expand_as(mean)
+        std = logstd.exp()
+        action = mean + std * torch.randn_like(mean)
+        logprob = (-0.5 * ((action - mean) / std).square() - logstd - _HALF_LOG_2PI).sum(-1)
+        return action, logprob, self.critic(x).squeeze(-1)
 
     def policy_module(self) -> DeterministicPolicy:
         """The deployable deterministic policy (shares this model's parameters and buffers)."""

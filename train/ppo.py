@@ -353,7 +353,7 @@ def collect_rollout(
     steps = 0
     for step in range(num_steps):
         obs_t = torch.as_tensor(state.next_obs)
-        action, logprob, _, value = model.get_action_and_value(obs_t)
+        action, logprob, value = model.sample_action_and_value(obs_t)
         buffer.obs[step] = state.next_obs
         buffer.actions[step] = action.numpy()
         buffer.logprobs[step] = logprob.numpy()
