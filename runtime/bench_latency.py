@@ -604,8 +604,10 @@ def machine_info() -> dict[str, Any]:
 
 
 def _cpu_sets() -> tuple[list[int], list[int]]:
+    """(one core, two cores). The one core is the last allowed one: on most machines device
+    interrupts go to CPU 0, so a control loop is best pinned away from it."""
     allowed = sorted(os.sched_getaffinity(0))
-    return allowed[:1], allowed[:2]
+    return allowed[-1:], allowed[:2]
 
 
 def run_suite(

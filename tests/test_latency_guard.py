@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -113,11 +114,12 @@ def test_paced_loop_accounting(model: Path) -> None:
 
 def test_worker_is_runtime_only_and_small(model: Path) -> None:
     """A worker process imports only the runtime (no torch, ...) and stays far below 150 MB."""
+    cpu = max(os.sched_getaffinity(0))
     result = bl.run_worker(
-        {"kind": "pipeline", "model": str(model), "iterations": 300, "warmup": 30, "cpus": [0]}
+        {"kind": "pipeline", "model": str(model), "iterations": 300, "warmup": 30, "cpus": [cpu]}
     )
     assert result["heavy_modules_loaded"] == []
-    assert result["cpus"] == [0] and result["intra_op_threads"] == 1
+    assert result["cpus"] == [cpu] and result["intra_op_threads"] == 1
     assert set(result["stages_us"]) == set(bl.STAGES)
     assert result["memory_kb"]["VmHWM"] < 300 * 1024
 
