@@ -1163,6 +1163,7 @@ class _OutputBag:
         self.cmd = add(POLICY_TOPICS["cmd_vel"], TWIST, typestore=self.store)
         self.wheels = add(POLICY_TOPICS["wheels"], FLOAT64_ARRAY, typestore=self.store)
         self.status = add(POLICY_TOPICS["status"], STRING, typestore=self.store)
+        self._status_cache: dict[tuple[ControllerState, Fault, str], bytes] = {}
 
     def copy(self, topic: str, msgtype: str, t_ns: int, raw: bytes | memoryview) -> None:
         """Write an original message; ROS 1 messages are re-serialized as ROS 2 CDR."""
@@ -1180,14 +1181,14 @@ class _OutputBag:
         write(self.cmd, t_ns, cdr_twist(float(cmd.linear_x[i]), float(cmd.angular_z[i])))
         left, right = cmd.wheel_radps[i].tolist()
         write(self.wheels, t_ns, cdr_float64_array((left, right)))
-        status = json.dumps(
-            {
-                "state": batch.states[i].value,
-                "fault": batch.faults[i].value,
-                "detail": batch.details[i],
-            }
-        )
-        write(self.status, t_ns, cdr_string(status))
+        key = (batch.states[i], batch.faults[i], batch.details[i])
+        status = self._status_cache.get(key)
+        if status is None:
+            text = json.dumps({"state": key[0].value, "fault": key[1].value, "detail": key[2]})
+            status = cdr_string(text)
+            if len(self._status_cache) < 4096:  # details with numbers rarely repeat
+                self._status_cache[key] = status
+        write(self.status, t_ns, status)
 
     def close(self) -> None:
         self.writer.close()

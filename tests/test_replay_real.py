@@ -165,3 +165,44 @@ def test_replay_of_output_bag_reproduces_commands(policy_path: Path, tmp_path: P
     assert agreement["angular_sign_agreement"] == 1.0
     assert agreement["angular_mae"] == pytest.approx(0.0, abs=1e-9)
     assert math.isclose(agreement["angular_correlation"], 1.0, abs_tol=1e-9)
+
+
+def test_output_bag_commands_match_steps_csv(policy_path: Path, tmp_path: Path) -> None:
+    bag = require_shared(BAGS["neato"])
+    replay_bag(bag, policy_path, tmp_path / "out", ReplayOptions(plots=False))
+    steps = read_steps(tmp_path / "out" / "steps.csv")
+    got: dict[str, list[object]] = {"twist": [], "wheels": [], "status": [], "t": []}
+    with open_bag(tmp_path / "out" / "replay_bag") as reader:
+        assert {c.topic: c.msgtype for c in reader.connections} == {
+            "/scan": "sensor_msgs/msg/LaserScan",
+            "/odom": "nav_msgs/msg/Odometry",
+            "/mapless/cmd_vel": "geometry_msgs/msg/Twist",
+            "/mapless/wheel_velocities": "std_msgs/msg/Float64MultiArray",
+            "/mapless/status": "std_msgs/msg/String",
+        }
+        mapless = [c for c in reader.connections if c.topic.startswith("/mapless/")]
+        for conn, t_ns, raw in reader.messages(connections=mapless):
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/mapless/cmd_vel":
+                got["twist"].append((msg.linear.x, msg.angular.z))
+                got["t"].append(t_ns)
+            elif conn.topic == "/mapless/wheel_velocities":
+                got["wheels"].append(tuple(msg.data.tolist()))
+            else:
+                got["status"].append(json.loads(msg.data))
+    assert got["t"] == [int(v) for v in steps["bag_time_ns"]]
+    np.testing.assert_allclose(
+        got["twist"],
+        [[float(v), float(w)] for v, w in zip(steps["linear_x"], steps["angular_z"], strict=True)],
+        rtol=1e-8,
+    )
+    np.testing.assert_allclose(
+        got["wheels"],
+        [
+            [float(a), float(b)]
+            for a, b in zip(steps["wheel_left_radps"], steps["wheel_right_radps"], strict=True)
+        ],
+        rtol=1e-8,
+    )
+    assert [s["state"] for s in got["status"]] == steps["state"]
+    assert [s["fault"] for s in got["status"]] == steps["fault"]
