@@ -2,8 +2,9 @@
 
 :func:`replay_bag` reads a ROS 1 ``.bag`` or a ROS 2 bag (sqlite3 or MCAP storage) with the
 pure-Python ``rosbags`` library, feeds its messages in recording-time order to the same
-:class:`~mapless.runtime.controller.Controller` the ROS 2 node runs (odometry →
-``update_odom``, each LaserScan → ``on_scan``), and writes into one output folder:
+:class:`~mapless.runtime.controller.Controller` the ROS 2 node runs, with the latest odometry
+at each scan (through ``Controller.on_scan_batch``, which gives exactly what one ``on_scan``
+call per scan gives, faster), and writes into one output folder:
 
 ``steps.csv``
     one row per scan: recording time, the 9 sectors (m) and their blind flags, the state
@@ -89,8 +90,6 @@ CMD_HOLD_S = 1.0
 #: Below these magnitudes a velocity counts as zero when comparing signs.
 ANGULAR_DEADBAND_RADPS = 0.05
 LINEAR_DEADBAND_MPS = 0.01
-
-OUTPUT_FILES = ("steps.csv", "summary.json", "sectors.png", "commands.png", "replay_bag")
 
 #: Consecutive scans of one geometry go to the controller in batches of at most this many.
 REPLAY_BATCH = 1024
@@ -1254,11 +1253,19 @@ def _describe_model(model: Any, policy: Policy) -> dict[str, Any]:
 
 
 def _last_odom_pose(reader: Any, odom: TopicInfo) -> tuple[float, float, float] | None:
+    """The last finite pose on the odometry topic (recording order), or None."""
     conns = [c for c in reader.connections if c.topic == odom.name and c.msgtype == ODOMETRY]
+    ros1 = not reader.is2
     last: tuple[float, float, float] | None = None
     for conn, _, raw in reader.messages(connections=conns):
-        with contextlib.suppress(Exception):
-            last = odom_pose(reader.deserialize(raw, conn.msgtype))
+        pose = decode_odom_pose(raw, ros1)
+        if pose is None:
+            try:
+                pose = odom_pose(reader.deserialize(raw, conn.msgtype))
+            except Exception:  # a damaged message; the main pass counts it
+                continue
+        if math.isfinite(pose[0]) and math.isfinite(pose[1]) and math.isfinite(pose[2]):
+            last = pose
     return last
 
 
