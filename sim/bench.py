@@ -44,6 +44,7 @@ def _measure_single(scenario: str, sensor: str, seconds: float, **config: Any) -
             env.reset()
     steps = episodes = 0
     t0 = time.perf_counter()
+    c0 = time.process_time()
     while time.perf_counter() - t0 < seconds:
         for _ in range(200):
             _o, _r, te, tr, _i = env.step(actions[steps % 4096])
@@ -52,57 +53,117 @@ def _measure_single(scenario: str, sensor: str, seconds: float, **config: Any) -
                 episodes += 1
                 env.reset()
     dt = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     return {
         "num_envs": 1,
         "sensor": sensor,
         "beams": env.sim.sensor.n_beams,
+        "policy": "random",
         "env_steps_per_s": round(steps / dt, 1),
+        "env_steps_per_cpu_s": round(steps / cpu, 1),
         "us_per_env_step": round(1e6 * dt / steps, 2),
         "mean_episode_length_steps": round(steps / max(episodes, 1), 1),
         "wall_s": round(dt, 2),
     }
 
 
+def _contract_floor_us() -> float:
+    """CPU µs per single-env step spent in the three contract calls alone (N = 1)."""
+    from mapless.runtime.contract import (
+        Contract,
+        actions_to_commands,
+        build_states,
+        compute_sectors_batch,
+    )
+    from mapless.sim.sensors import LDS01
+
+    contract = Contract()
+    spec = contract.sector_spec(0.0)
+    ranges = np.random.default_rng(0).uniform(0.2, 3.4, (1, 360)).astype(np.float32)
+    action = np.array([[0.3, 0.5]])
+    pose = np.zeros((1, 3))
+    goal = np.ones((1, 2))
+    n = 2000
+    c0 = time.process_time()
+    for _ in range(n):
+        cmd = actions_to_commands(action, contract.robot)
+        sec = compute_sectors_batch(
+            ranges, LDS01.angle_min_rad, LDS01.angle_increment_rad, 0.12, 3.5, spec
+        )
+        build_states(sec.distances, pose, goal, cmd.action, contract)
+    return round(1e6 * (time.process_time() - c0) / n, 1)
+
+
 def _measure_batched(
-    scenario: str, sensor: str, num_envs: int, seconds: float, **config: Any
+    scenario: str,
+    sensor: str,
+    num_envs: int,
+    seconds: float,
+    policy: str = "random",
+    num_workers: int = 1,
+    **config: Any,
 ) -> dict[str, Any]:
     from mapless.sim.env import make_vec_env
+    from mapless.sim.policies import goal_seeking_policy
 
-    env = make_vec_env(scenario, num_envs=num_envs, sensor=sensor, **config)
-    rng = np.random.default_rng(0)
-    env.reset(seed=0)
-    actions = rng.uniform(-0.3, 1.0, size=(64, num_envs, 2)).astype(np.float32)
-    for k in range(20):
-        env.step(actions[k % 64])
-    calls = finished = 0
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        for _ in range(10):
-            _o, _r, te, tr, _i = env.step(actions[calls % 64])
-            finished += int(np.count_nonzero(te | tr))
-            calls += 1
-    dt = time.perf_counter() - t0
+    env = make_vec_env(
+        scenario, num_envs=num_envs, sensor=sensor, num_workers=num_workers, **config
+    )
+    try:
+        rng = np.random.default_rng(0)
+        obs, _ = env.reset(seed=0)
+        actions = rng.uniform(-0.3, 1.0, size=(64, num_envs, 2)).astype(np.float32)
+        heuristic = goal_seeking_policy()
+
+        def act(k: int, obs: np.ndarray) -> np.ndarray:
+            return heuristic(obs) if policy == "heuristic" else actions[k % 64]
+
+        for k in range(20):
+            obs, *_ = env.step(act(k, obs))
+        calls = finished = goals = 0
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        while time.perf_counter() - t0 < seconds:
+            for _ in range(10):
+                obs, _r, te, tr, info = env.step(act(calls, obs))
+                finished += int(np.count_nonzero(te | tr))
+                goals += int(np.count_nonzero(info["episode_outcome"] == 1))
+                calls += 1
+        dt = time.perf_counter() - t0
+        cpu = time.process_time() - c0
+    finally:
+        env.close()
     steps = calls * num_envs
-    return {
+    out = {
         "num_envs": num_envs,
+        "num_workers": num_workers,
         "sensor": sensor,
         "beams": env.sim.sensor.n_beams,
+        "policy": policy,
         "randomization": config.get("randomization", "off"),
         "env_steps_per_s": round(steps / dt, 1),
         "us_per_env_step": round(1e6 * dt / steps, 2),
         "mean_episode_length_steps": round(steps / max(finished, 1), 1),
+        "goal_fraction_of_episodes": round(goals / max(finished, 1), 3),
         "wall_s": round(dt, 2),
     }
+    if num_workers == 1:
+        out["env_steps_per_cpu_s"] = round(steps / cpu, 1)
+    return out
 
 
 def run_benchmark(
-    scenario: str = "paper", num_envs: int = 256, seconds: float = 3.0
+    scenario: str = "paper", num_envs: int = 256, seconds: float = 3.0, workers: bool = True
 ) -> dict[str, Any]:
     """All measurements as one JSON-serializable dict."""
     results: dict[str, Any] = {
         "benchmark": "mapless bench sim",
         "scenario": scenario,
-        "policy": "uniform random actions in [-0.3, 1] per wheel (resets included)",
+        "policies": {
+            "random": "uniform random wheel fractions in [-0.3, 1] (short episodes, many resets)",
+            "heuristic": "mapless.sim.policies.goal_seeking_policy (navigating episodes)",
+        },
+        "note": "resets (autoreset) are included in every timing",
         "machine": {
             "cpu_count": os.cpu_count(),
             "platform": platform.platform(),
@@ -110,15 +171,36 @@ def run_benchmark(
             "loadavg_1min_at_start": round(os.getloadavg()[0], 2),
         },
     }
+    training = {"sensor": "lds01_frontal"}
     results["single_lds01_360"] = _measure_single(scenario, "lds01", seconds)
     results["single_lds01_frontal_181"] = _measure_single(scenario, "lds01_frontal", seconds)
-    results["batched_training_frontal_181"] = _measure_batched(
-        scenario, "lds01_frontal", num_envs, seconds
+    results["single_contract_calls_cpu_us_per_step"] = _contract_floor_us()
+    results["batched_training_random"] = _measure_batched(
+        scenario, num_envs=num_envs, seconds=seconds, **training
     )
-    results["batched_training_frontal_181_randomized"] = _measure_batched(
-        scenario, "lds01_frontal", num_envs, seconds, randomization="training"
+    results["batched_training_heuristic"] = _measure_batched(
+        scenario, num_envs=num_envs, seconds=seconds, policy="heuristic", **training
     )
-    results["batched_lds01_360"] = _measure_batched(scenario, "lds01", num_envs, seconds)
+    results["batched_training_heuristic_randomized"] = _measure_batched(
+        scenario,
+        num_envs=num_envs,
+        seconds=seconds,
+        policy="heuristic",
+        randomization="training",
+        **training,
+    )
+    if workers:
+        results["batched_training_heuristic_2_workers"] = _measure_batched(
+            scenario,
+            num_envs=num_envs,
+            seconds=seconds,
+            policy="heuristic",
+            num_workers=2,
+            **training,
+        )
+    results["batched_lds01_360_heuristic"] = _measure_batched(
+        scenario, "lds01", num_envs, seconds, policy="heuristic"
+    )
     results["machine"]["loadavg_1min_at_end"] = round(os.getloadavg()[0], 2)
     results["targets_env_steps_per_s"] = {"batched_training": 50_000, "single_360_beams": 5_000}
     return results
@@ -126,7 +208,7 @@ def run_benchmark(
 
 def run(args: argparse.Namespace) -> int:
     seconds = 0.3 if args.quick else args.seconds
-    results = run_benchmark(args.scenario, args.num_envs, seconds)
+    results = run_benchmark(args.scenario, args.num_envs, seconds, workers=not args.quick)
     text = json.dumps(results, indent=2)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

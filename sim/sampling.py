@@ -261,14 +261,24 @@ class StartGoalSampler:
                 yaw = float(start[2])
             if goal is not None:
                 return np.array([s_xy[0], s_xy[1], yaw]), np.array(goal[:2], dtype=np.float64)
-            d = np.hypot(self.centers[:, 0] - s_xy[0], self.centers[:, 1] - s_xy[1])
-            cand = np.flatnonzero((d >= g.min_distance_m + 0.05) & (d <= g.max_distance_m - 0.05))
-            for _ in range(12 if cand.size else 0):
-                gxy = self._jitter(self.centers[cand[rng.integers(cand.size)]], rng)
+            lo, hi = g.min_distance_m + 0.05, g.max_distance_m - 0.05
+            # Rejection sampling: uniform over free cells in the distance annulus. A batch of
+            # random cells usually contains enough candidates; otherwise list them all.
+            draw = self.centers[rng.integers(self.centers.shape[0], size=64)]
+            d = np.hypot(draw[:, 0] - s_xy[0], draw[:, 1] - s_xy[1])
+            pool = draw[(d >= lo) & (d <= hi)]
+            if pool.shape[0] < 12:
+                d = np.hypot(self.centers[:, 0] - s_xy[0], self.centers[:, 1] - s_xy[1])
+                allc = self.centers[(d >= lo) & (d <= hi)]
+                if allc.shape[0] == 0:
+                    if start is not None:
+                        break
+                    continue
+                pool = allc[rng.integers(allc.shape[0], size=12)]
+            for cell in pool[:12]:
+                gxy = self._jitter(cell, rng)
                 if self.path_bound_ok(s_xy, gxy):
                     return np.array([s_xy[0], s_xy[1], yaw]), gxy
-            if start is not None and cand.size == 0:
-                break
         raise SimError(
             f"could not sample a reachable goal {g.min_distance_m}–{g.max_distance_m} m from "
             f"the start in layout {self.layout.name!r} after {tries} tries; widen the distance "

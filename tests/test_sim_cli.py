@@ -75,7 +75,7 @@ def test_bench_sim_writes_json_with_unit_keys(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
     assert main(["bench", "sim", "--quick", "--num-envs", "8", "--out", str(out)]) == 0
     data = json.loads(out.read_text())
-    for key in ("single_lds01_360", "batched_training_frontal_181", "batched_lds01_360"):
+    for key in ("single_lds01_360", "batched_training_random", "batched_lds01_360_heuristic"):
         assert data[key]["env_steps_per_s"] > 0
     assert data["single_lds01_360"]["beams"] == 360
 
