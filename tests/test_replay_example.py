@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 from replay_support import read_steps, recompute_summary, write_tiny_policy
 
 from mapless.runtime.replay import (
@@ -78,7 +77,15 @@ def test_generator_writes_the_same_kind_of_bag(tmp_path: Path) -> None:
         shipped["angle_min"],
         shipped["frame"],
     )
-    assert example_goal(bag) == pytest.approx(example_goal(EXAMPLE))
+    # The episode itself depends on the simulator's version; what must hold is that the
+    # recorded commands are the heuristic's answers to the recorded scans.
+    summary = replay_bag(
+        bag,
+        Heuristic(),
+        tmp_path / "out",
+        ReplayOptions(goal=example_goal(bag), plots=False, write_bag=False),
+    )
+    assert summary["agreement"]["n"] >= 20 and summary["agreement"]["angular_mae"] < 1e-6
 
 
 def test_replay_example_bag_with_onnx_policy(tmp_path: Path) -> None:
