@@ -103,15 +103,37 @@ def test_replay_example_bag_with_onnx_policy(tmp_path: Path) -> None:
 
 
 class Heuristic:
-    """The simulator's goal-seeking heuristic that drove the recording, as a replay policy."""
+    """The simulator's goal-seeking heuristic (mapless.sim.policies.goal_seeking_policy), as a
+    replay policy. ``frozen=True`` uses the copy below, the heuristic exactly as it was when the
+    shipped example bag was recorded, so that test does not depend on later simulator edits."""
 
-    def __init__(self) -> None:
-        from mapless.sim.policies import goal_seeking_policy
+    def __init__(self, frozen: bool = False) -> None:
+        if frozen:
+            self.act_fn = recorded_heuristic
+        else:
+            from mapless.sim.policies import goal_seeking_policy
 
-        self.act_fn = goal_seeking_policy()
+            self.act_fn = goal_seeking_policy()
 
     def act(self, state: np.ndarray) -> np.ndarray:
         return np.asarray(self.act_fn(state), dtype=np.float32)
+
+
+def recorded_heuristic(obs: np.ndarray) -> np.ndarray:
+    """goal_seeking_policy as of the shipped example bag (one state)."""
+    o = np.atleast_2d(np.asarray(obs, dtype=np.float64))
+    sectors = o[:, :9]
+    bearing = np.arctan2(o[:, 10], o[:, 11])
+    front = sectors[:, 3:6].min(axis=1)
+    left = sectors[:, 5:9].min(axis=1)
+    right = sectors[:, 0:4].min(axis=1)
+    turn = np.clip(1.5 * bearing, -1.0, 1.0)
+    avoid = np.where(front < 0.15, np.where(left > right, 1.0, -1.0), 0.0)
+    turn = np.where(front < 0.15, avoid, turn + 0.6 * (right - left))
+    speed = np.clip((front - 0.06) * 4.0, 0.0, 1.0) * np.clip(1.0 - np.abs(bearing) / 2.0, 0.2, 1.0)
+    actions = np.stack([speed - 0.5 * turn, speed + 0.5 * turn], axis=1)
+    out: np.ndarray = np.clip(actions, -1.0, 1.0).astype(np.float32)[0]
+    return out
 
 
 def test_replaying_the_recording_policy_reproduces_its_commands(tmp_path: Path) -> None:
@@ -119,7 +141,7 @@ def test_replaying_the_recording_policy_reproduces_its_commands(tmp_path: Path) 
     are aligned to the right scans: the heuristic's replayed commands match its recorded ones."""
     summary = replay_bag(
         EXAMPLE,
-        Heuristic(),
+        Heuristic(frozen=True),
         tmp_path / "out",
         ReplayOptions(goal=example_goal(), plots=False, write_bag=False),
     )
