@@ -228,7 +228,7 @@ def _running_controller(policy: Any) -> Controller:
 
 
 def measure_pipeline(
-    policy: Any, scans: Sequence[Scan], iterations: int, warmup: int
+    policy: Any, scans: Sequence[Scan], iterations: int, warmup: int, cpu_time: bool = False
 ) -> dict[str, npt.NDArray[np.int64]]:
     """Nanosecond timings of the full pipeline and of each stage, ``iterations`` each.
 
@@ -236,8 +236,14 @@ def measure_pipeline(
     (odometry arrives in its own callback on the robot, so it is not timed). The stages run
     afterwards in their own loops on the inputs the full run produced. The garbage collector
     stays enabled, as on the robot.
+
+    With ``cpu_time``, ``full_cpu`` also holds each step's thread CPU time (immune to being
+    preempted by other processes; includes ~0.5 µs for reading the clock).
     """
     clock = time.perf_counter_ns
+    thread_clock = time.thread_time_ns
+    full_cpu = np.zeros(iterations if cpu_time else 0, dtype=np.int64)
+    c0 = c1 = 0
     controller = _running_controller(policy)
     k = len(scans)
     full = np.empty(iterations, dtype=np.int64)
@@ -250,11 +256,17 @@ def measure_pipeline(
         stamp += 0.2
         scan = scans[i % k]
         controller.update_odom(0.01 * (i % 7), -0.01 * (i % 5), 0.05 * (i % 11), stamp)
+        if cpu_time:
+            c0 = thread_clock()
         t0 = clock()
         result = controller.on_scan(scan, stamp)
         t1 = clock()
+        if cpu_time:
+            c1 = thread_clock()
         if i >= warmup:
             full[i - warmup] = t1 - t0
+            if cpu_time:
+                full_cpu[i - warmup] = c1 - c0
             if result.state is not ControllerState.RUNNING:
                 not_running += 1
         if i < k:
@@ -274,6 +286,8 @@ def measure_pipeline(
     goal = controller.goal or (3.0, 2.0)
     prev = controller.prev_action
     out: dict[str, npt.NDArray[np.int64]] = {"full": full}
+    if cpu_time:
+        out["full_cpu"] = full_cpu
     loops: dict[str, Callable[[int], object]] = {
         "sectors": lambda j: compute_sectors(scans[j % k], spec),
         "state": lambda j: build_state(sectors_list[j % k].distances, pose, goal, prev, contract),
