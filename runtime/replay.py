@@ -93,6 +93,8 @@ LINEAR_DEADBAND_MPS = 0.01
 
 #: Consecutive scans of one geometry go to the controller in batches of at most this many.
 REPLAY_BATCH = 1024
+#: Long replays log their progress this often (seconds).
+PROGRESS_EVERY_S = 10.0
 
 _STATES = list(ControllerState)
 _FAULTS = list(Fault)
@@ -1419,7 +1421,8 @@ def _replay_into(
             warnings.append(note)
         controller.set_goal(*goal)
 
-        table = StepTable(capacity=max(16, topics.scan.count))
+        total = topics.scan.count
+        table = StepTable(capacity=max(16, total))
         write_errors: tuple[type[BaseException], ...] = (OSError, *_writer_errors())
         try:
             out_bag = _OutputBag(tmp / "replay_bag", reader, topics) if opts.write_bag else None
@@ -1446,6 +1449,7 @@ def _replay_into(
         # Scans of one geometry wait here and go to the controller as one batch.
         pending: list[tuple[int, float, Any, tuple[float, float, float], float]] = []
         pending_key: tuple[Any, ...] | None = None
+        progress = {"next_log": time.perf_counter() + PROGRESS_EVERY_S}
         outbox: list[tuple[Any, int, Any, int]] = []  # (connection, t_ns, raw, scan row or -1)
 
         def slow(conn: Any, raw: Any) -> Any:
@@ -1457,6 +1461,10 @@ def _replay_into(
                 return None
 
         def flush() -> None:
+            now = time.perf_counter()
+            if now > progress["next_log"]:
+                progress["next_log"] = now + PROGRESS_EVERY_S
+                logger.info("%s: %d of %d scans replayed", bag_path.name, table.n, total)
             if pending and pending_key is not None:
                 a_min, a_inc, r_min, r_max, beams, frame = pending_key
                 ranges = np.stack([np.asarray(row[2].ranges) for row in pending])
