@@ -3,7 +3,7 @@
 ``python -m mapless.export.node_latency --model POLICY.onnx [--scans 2000] [--rate 50]``
 starts ``mapless node`` in its own process (:class:`mapless.sim.ros_bridge.NodeProcess`) and,
 in this process, a publisher/subscriber (:class:`mapless.sim.ros_bridge.RosEndpoint`). For each
-scan it publishes fresh odometry, then the LaserScan, and waits for the node's command on
+scan it publishes fresh odometry, 3 ms later the LaserScan, and waits for the node's command on
 ``/cmd_vel``: the end-to-end latency is the time from just before ``publish(scan)`` to the
 command's subscription callback here (both ``time.monotonic``), so it includes DDS both ways,
 the node's executor and the whole :class:`~mapless.runtime.controller.Controller` step. The
@@ -61,6 +61,9 @@ def measure_node(
             msg.header.stamp.nanosec = round((stamp - math.floor(stamp)) * 1e9)
             stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
             endpoint.publish_odom(0.01 * (i % 7), -0.01 * (i % 5), 0.05 * (i % 11))
+            # let the node take the odometry first: on a robot it arrives on its own, so its
+            # callback is not part of the scan's latency
+            endpoint.spin_for(min(0.003, 0.2 * period))
             n_commands = len(endpoint.commands)
             t0 = time.monotonic()
             endpoint.publish_scan(msg)
