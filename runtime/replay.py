@@ -1229,8 +1229,33 @@ class ReplayOptions:
     overwrite: bool = False
 
 
+def model_contract(path: str | os.PathLike[str]) -> Contract | None:
+    """The contract stored in an ONNX policy's metadata, or None if it cannot be read (then
+    :class:`~mapless.runtime.onnx_policy.OnnxPolicy` reports what is wrong with the file)."""
+    from mapless.runtime import onnx_policy
+
+    try:
+        data = Path(path).read_bytes()
+        metadata = onnx_policy.read_metadata(onnx_policy.create_session(data, str(path)))
+        return Contract.from_dict(json.loads(metadata[onnx_policy.KEY_CONTRACT]))
+    except (OSError, MaplessRuntimeError, KeyError, ValueError, TypeError):
+        return None
+
+
+def resolve_contract(model: str | os.PathLike[str] | Policy, contract: Contract | None) -> Contract:
+    """The contract to replay with: the given one, else the policy file's own, else the
+    policy object's ``contract`` attribute, else ``Contract()``."""
+    if contract is not None:
+        return contract
+    if isinstance(model, str | os.PathLike):
+        return model_contract(model) or Contract()
+    own = getattr(model, "contract", None)
+    return own if isinstance(own, Contract) else Contract()
+
+
 def load_policy(model: str | os.PathLike[str] | Policy, contract: Contract) -> Policy:
-    """An :class:`~mapless.runtime.onnx_policy.OnnxPolicy` for a path; objects pass through."""
+    """An :class:`~mapless.runtime.onnx_policy.OnnxPolicy` for a path (refused if it was made
+    for another contract); objects with ``act`` pass through."""
     if isinstance(model, str | os.PathLike):
         from mapless.runtime.onnx_policy import OnnxPolicy
 
@@ -1317,7 +1342,9 @@ def replay_bag(
         model: path to an ONNX policy (loaded with OnnxPolicy), or any object with ``act``.
         out_dir: the output folder (created; must not exist or be empty unless overwrite).
         options: topics, goal and controller settings.
-        contract: the runtime contract (default ``Contract()``: TurtleBot3 Burger).
+        contract: the runtime contract (robot profile included). Default: the one stored in
+            the ONNX file, i.e. what the policy was trained for; a given contract that differs
+            from the file's is refused, naming the differences.
 
     Returns:
         The summary (what ``summary.json`` holds).
@@ -1326,7 +1353,7 @@ def replay_bag(
         MaplessRuntimeError: missing, corrupt or empty bag, no LaserScan topic, bad options.
     """
     opts = options or ReplayOptions()
-    contract = contract or Contract()
+    contract = resolve_contract(model, contract)
     out = Path(out_dir)
     bag_path = resolve_bag_path(bag)
     policy = load_policy(model, contract)
@@ -1700,7 +1727,7 @@ def replay_bags(
     if not bags:
         raise MaplessRuntimeError("no bag given")
     out = Path(out_dir)
-    contract = contract or Contract()
+    contract = resolve_contract(model, contract)
     policy = load_policy(model, contract)
     if len(bags) == 1:
         return {"out_dir": str(out), "bags": [replay_bag(bags[0], policy, out, options, contract)]}
@@ -1747,11 +1774,13 @@ __all__ = [
     "demo_bags",
     "json_safe",
     "latency_percentiles",
+    "model_contract",
     "mount_yaw_from_tf",
     "open_bag",
     "replay_bag",
     "replay_bags",
     "resolve_bag_path",
+    "resolve_contract",
     "select_topics",
     "summarize_steps",
     "write_steps_csv",

@@ -48,8 +48,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--profile",
-        default=DEFAULT_PROFILE,
-        help="robot profile name or .toml (must match the policy's contract)",
+        help="robot profile name or .toml; default: the one the policy was exported for "
+        f"(its contract), e.g. {DEFAULT_PROFILE}. A policy made for another profile is refused",
     )
     parser.add_argument(
         "--mount-yaw",
@@ -140,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
         plots=not args.no_plots,
         overwrite=args.force,
     )
-    contract = Contract.for_profile(args.profile)
+    contract = Contract.for_profile(args.profile) if args.profile else None
     result = replay_bags(args.bags, args.model, args.out, options, contract)
     for summary in result["bags"]:
         print("\n".join(report_lines(summary)))

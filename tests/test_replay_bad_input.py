@@ -381,3 +381,31 @@ def test_mount_yaw_from_tf_static(store, tmp_path: Path) -> None:  # type: ignor
     a = read_steps(tmp_path / "a" / "steps.csv")
     b = read_steps(tmp_path / "b" / "steps.csv")
     assert a["sector_8"] != b["sector_8"]
+
+
+def test_contract_comes_from_the_policy_file(
+    good_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from mapless.runtime.contract import Contract
+
+    waffle = Contract.for_profile("turtlebot3_waffle_pi")
+    model = write_tiny_policy(tmp_path / "waffle.onnx", contract=waffle)
+    summary = replay_bag(good_bag, model, tmp_path / "a", FAST)
+    assert summary["contract"]["robot"] == "turtlebot3_waffle_pi"
+    assert summary["contract"]["fingerprint"] == waffle.fingerprint
+    # Asking for another robot than the policy's is refused, naming what differs.
+    code = main(
+        [
+            "replay",
+            str(good_bag),
+            "--model",
+            str(model),
+            "--out",
+            str(tmp_path / "b"),
+            "--profile",
+            "turtlebot3_burger",
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and "robot.name" in err and "Traceback" not in err
+    assert not (tmp_path / "b").exists()
