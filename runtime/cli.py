@@ -47,7 +47,10 @@ def _add_lazy(
 
 
 def _build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mapless", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="mapless",
+        description="Mapless LiDAR navigation: train, export, replay, run on ROS 2, benchmark.",
+    )
     parser.add_argument("--version", action="version", version=f"mapless {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -65,11 +68,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     parser = _build_parser(args_list)
     # First pass: find the subcommand; second pass: let its module add its own options.
-    known, _ = parser.parse_known_args(args_list)
+    wants_help = any(a in ("-h", "--help") for a in args_list)
+    known, _ = parser.parse_known_args([a for a in args_list if a not in ("-h", "--help")])
     module_name = getattr(known, "_module", None)
     if module_name is None:
+        if known.command == "bench":
+            parser.parse_args(["bench", "--help"])
         parser.print_help()
-        return 0 if not args_list else 2
+        return 0 if (not args_list or wants_help) else 2
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
