@@ -1011,7 +1011,7 @@ def summarize_steps(
 PLOT_MAX_POINTS = 20_000
 
 
-def write_plots(table: StepTable, out: Path, title: str) -> list[str]:
+def write_plots(table: StepTable, out: Path, title: str, max_range_m: float = 3.5) -> list[str]:
     """Write sectors.png, commands.png (and trajectory.png with poses); return the names."""
     import matplotlib
 
@@ -1027,27 +1027,25 @@ def write_plots(table: StepTable, out: Path, title: str) -> list[str]:
     written = []
 
     fig, ax = plt.subplots(figsize=(10, 3.6), constrained_layout=True)
-    sectors = np.where(np.isfinite(c("sectors")), c("sectors"), np.nan).T
+    # Blind sectors (no valid reading) in grey, not as the max-range value the contract gives
+    # them, so "nothing seen" and "nothing there" look different.
+    blind = c("blind")
+    sectors = np.where(np.isfinite(c("sectors")) & ~blind, c("sectors"), np.nan).T
+    cmap = matplotlib.colormaps["viridis"].copy()
+    cmap.set_bad("#b0b0b0")
     extent = (float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1.0, -0.5, 8.5)
     image = ax.imshow(
-        sectors,
+        np.ma.masked_invalid(sectors),
         aspect="auto",
         origin="lower",
         extent=extent,
-        cmap="viridis",
+        cmap=cmap,
         vmin=0.0,
+        vmax=max_range_m,
         interpolation="nearest",
     )
-    blind_any = c("blind").any(axis=1)
-    if blind_any.any():
-        ax.plot(
-            t[blind_any],
-            np.full(int(blind_any.sum()), 8.7),
-            "|",
-            color="red",
-            ms=4,
-            label="a sector blind",
-        )
+    if blind.any():
+        ax.plot([], [], "s", color="#b0b0b0", label="blind (no valid reading)")
     faulted = c("state") == _STATES.index(ControllerState.FAULT)
     if faulted.any():
         ax.plot(
@@ -1064,7 +1062,7 @@ def write_plots(table: StepTable, out: Path, title: str) -> list[str]:
     ax.set_ylabel("sector (bearing)")
     ax.set_title(f"{title}: closest distance per sector (right −90° … left +90°)")
     fig.colorbar(image, ax=ax, label="distance (m)")
-    if blind_any.any() or faulted.any():
+    if blind.any() or faulted.any():
         ax.legend(loc="upper right", fontsize=7)
     fig.savefig(out / "sectors.png", dpi=110)
     plt.close(fig)
@@ -1624,7 +1622,7 @@ def _replay_into(
         warnings.append(msg)
     times = c("bag_time_ns")
     periods = np.diff(times) * 1e-9
-    plots = write_plots(table, tmp, bag_path.name) if opts.plots else []
+    plots = write_plots(table, tmp, bag_path.name, contract.max_range_m) if opts.plots else []
     first = table.details
     summary: dict[str, Any] = {
         "mapless_version": __version__,
