@@ -43,7 +43,7 @@ def _banner(number: int, title: str) -> None:
     print(f"\n[{number}/7] {title}", flush=True)
 
 
-def step_contract(out: Path) -> dict[str, Any]:
+def step_contract(out: Path, args: argparse.Namespace) -> dict[str, Any]:
     """The contract's fingerprint and the example recording's sectors."""
     from mapless.runtime.contract import Contract
     from mapless.runtime.contract_cli import bag_sector_report
@@ -58,8 +58,119 @@ def step_contract(out: Path) -> dict[str, Any]:
     return {"fingerprint": contract.fingerprint, "example_scans": report["scans"]}
 
 
+def _cli(*argv: str) -> None:
+    """Run a documented ``mapless`` subcommand in-process; a non-zero exit fails the step."""
+    from mapless.runtime.cli import main
+
+    print("  $ mapless " + " ".join(argv), flush=True)
+    code = main(list(argv))
+    if code != 0:
+        raise RuntimeError(f"`mapless {' '.join(argv)}` exited with {code}")
+
+
+def shipped_checkpoint() -> Path:
+    """The shipped pretrained checkpoint (train/pretrained/policy.pt)."""
+    path = PRETRAINED_DIR / "policy.pt"
+    if not path.exists():
+        raise FileNotFoundError(f"the shipped policy {path} is missing; run `make train`")
+    return path
+
+
+def step_evaluate(out: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """The shipped policy on held-out procedural layouts (no training needed)."""
+    _cli(
+        "eval",
+        str(shipped_checkpoint()),
+        "--scenario",
+        "procedural",
+        "--episodes",
+        str(args.episodes),
+        "--map-episodes",
+        "0",
+        "--out",
+        str(out / "eval.json"),
+    )
+    return {}
+
+
+def step_export(out: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """Export the shipped checkpoint to ONNX (verified on every export) and inspect it."""
+    _cli("export", str(shipped_checkpoint()), "-o", str(out / "policy.onnx"))
+    _cli("inspect", str(out / "policy.onnx"))
+    return {}
+
+
+def step_render(out: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """One held-out procedural episode driven by the exported policy, as a GIF."""
+    gif = out / "episode.gif"
+    _cli(
+        "sim",
+        "--scenario",
+        "procedural",
+        "--split",
+        "test",
+        "--policy",
+        str(out / "policy.onnx"),
+        "--out",
+        str(gif),
+    )
+    print(f"  episode GIF: {gif.resolve()}")
+    return {}
+
+
+def step_replay(out: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """Replay the example recording, and the real ones in ../shared/data when present."""
+    from mapless.runtime.replay import demo_bags
+
+    bags = [str(p) for p in demo_bags()]
+    _cli(
+        "replay",
+        *bags,
+        "--model",
+        str(out / "policy.onnx"),
+        "--out",
+        str(out / "replay"),
+        "--force",
+    )
+    print(f"  replay report: {(out / 'replay').resolve()}")
+    return {}
+
+
+def step_closed_loop(out: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """Simulator and ROS 2 node over localhost DDS until the robot reaches the goal."""
+    from mapless.sim.ros_bridge import run_closed_loop
+
+    result = run_closed_loop(out / "policy.onnx", scenario="easy", seed=0, timeout_s=90.0)
+    print(
+        f"  outcome: {result['outcome']} after {result['steps']} scans "
+        f"({result['sim_time_s']:.1f} s simulated, {result['wall_time_s']:.1f} s wall); "
+        f"goal distance {result['start_distance']:.2f} m -> {result['final_distance']:.2f} m"
+    )
+    latency = result.get("latency_ms")
+    if latency:
+        print(f"  node latency (scan received -> command published), ms: {latency}")
+    if result["outcome"] != "goal":
+        raise RuntimeError(f"closed loop ended with {result['outcome']!r}, not at the goal")
+    return result
+
+
+def step_latency(out: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """A short latency check of the exported policy against the real-time targets."""
+    from mapless.runtime import bench_latency
+
+    report = bench_latency.quick_report(out / "policy.onnx")
+    print(bench_latency.format_report(report))
+    return report
+
+
 STEPS: list[tuple[str, str, Callable[..., dict[str, Any]]]] = [
     ("contract", "contract and example scans", step_contract),
+    ("eval", "shipped policy, held-out evaluation", step_evaluate),
+    ("export", "export to ONNX, verify, inspect", step_export),
+    ("render", "render an episode", step_render),
+    ("replay", "replay recordings", step_replay),
+    ("closed-loop", "closed loop over ROS 2", step_closed_loop),
+    ("latency", "latency report", step_latency),
 ]
 
 
@@ -76,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
         _banner(number, title)
         t0 = time.perf_counter()
         try:
-            step(out=out, args=args) if "args" in step.__code__.co_varnames else step(out)
+            step(out, args)
         except Exception as exc:
             logger.exception("demo step %s failed", name)
             print(f"  FAILED: {type(exc).__name__}: {exc}")
