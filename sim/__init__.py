@@ -3,8 +3,11 @@
 API (stable; see docs/sim.md for the model and every option):
 
 * ``make_env(scenario="paper", render_mode=None, **config) -> NavEnv`` (gymnasium.Env)
-* ``make_vec_env(scenario="paper", num_envs=16, render_mode=None, **config) -> NavVecEnv``
-  (gymnasium.vector.VectorEnv, natively batched: N worlds in one numpy call).
+* ``make_vec_env(scenario="paper", num_envs=16, render_mode=None, num_workers=1, **config)
+  -> NavVecEnv`` (gymnasium.vector.VectorEnv, natively batched: N worlds in one numpy call;
+  ``num_workers=2`` steps half of them in a worker process, identical results; ``close()``).
+* Training tip: ``sensor="lds01_frontal"`` gives the same sectors as the full 360-beam LDS-01
+  (the contract only uses the frontal 180°) at about twice the raycasting speed.
 * ``config`` = fields of :class:`SimConfig`: ``split="train"|"test"`` and ``layout_seed``
   (procedural), ``map_yaml=PATH`` (scenario "map"), ``fixed_start_goal``, ``start``,
   ``goal``, ``robot``, ``sensor`` ("lds01" 360 beams, "lds01_frontal" its 181 frontal
@@ -27,9 +30,14 @@ API (stable; see docs/sim.md for the model and every option):
   same actions (autoresets continue its generator like ``reset()`` without a seed).
 * Registered ids: ``mapless/Nav-v0`` (kwargs as above), ``mapless/NavPaper-v0``,
   ``mapless/NavEasy-v0``, ``mapless/NavProcedural-v0``.
-* ``mapless.sim.record.rollout(scenario, policy, steps, seed, **config)`` -> list of per-step
-  dicts ``{t, scan: Scan, pose: (x, y, yaw), odom: (x, y, yaw), twist: (v, w), cmd:
-  WheelCommands-as-dict, action, goal}`` for writing example bags.
+* ``mapless.sim.record.rollout(scenario="paper", policy="heuristic", steps=200, seed=0,
+  **config)`` -> list of per-step dicts ``{t, scan: Scan, pose: (x, y, yaw), odom: (x, y,
+  yaw), twist: (v, w), cmd: {linear_x, angular_z, wheel_mps, wheel_radps}, action, goal,
+  state, outcome}`` for writing example bags (``policy``: "heuristic", "random", a .pt/.onnx
+  path or a callable obs -> action).
+* ``mapless.sim.policies``: ``random_policy``, ``goal_seeking_policy`` (a reactive heuristic,
+  no training needed), ``load_policy(spec)``.
+* Docs: docs/sim.md.
 """
 
 from __future__ import annotations

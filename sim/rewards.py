@@ -58,17 +58,34 @@ def paper_reward(x: RewardInputs) -> F64:
     return np.asarray(r, dtype=np.float64)
 
 
-def shaped_reward(x: RewardInputs) -> F64:
-    """Dense shaped reward on the scale of ±1 per step.
+@dataclass(frozen=True)
+class ShapedWeights:
+    """Weights of :func:`shaped_reward` (see docs/sim.md for how they were chosen)."""
 
-    progress (d_prev − d)/step_length (±1 at full speed), −0.01 per step, −0.1·(1 −
-    min_range/0.3) when closer than 0.3 m to an obstacle, +10 at the goal, −10 on collision.
+    progress: float = 0.1
+    time: float = 0.005
+    proximity: float = 0.02
+    proximity_range_m: float = 0.3
+    goal: float = 10.0
+    collision: float = 10.0
+
+
+#: The weights :func:`shaped_reward` uses.
+SHAPED_WEIGHTS = ShapedWeights()
+
+
+def shaped_reward(x: RewardInputs) -> F64:
+    """Dense shaped reward (weights in :data:`SHAPED_WEIGHTS`).
+
+    progress·(d_prev − d)/step_length − time − proximity·max(0, 1 − min_range/0.3 m) per step;
+    +goal on reaching the goal, −collision on a collision.
     """
+    w = SHAPED_WEIGHTS
     progress = (x.prev_distance - x.distance) / x.step_length
-    proximity = np.clip(1.0 - x.min_range / 0.3, 0.0, 1.0)
-    r = progress - 0.01 - 0.1 * proximity
-    r = np.where(x.reached, 10.0, r)
-    r = np.where(x.collided & ~x.reached, -10.0, r)
+    near = np.clip(1.0 - x.min_range / w.proximity_range_m, 0.0, 1.0)
+    r = w.progress * progress - w.time - w.proximity * near
+    r = np.where(x.reached, w.goal, r)
+    r = np.where(x.collided & ~x.reached, -w.collision, r)
     return np.asarray(r, dtype=np.float64)
 
 
