@@ -1031,8 +1031,7 @@ def write_plots(table: StepTable, out: Path, title: str, max_range_m: float = 3.
     # them, so "nothing seen" and "nothing there" look different.
     blind = c("blind")
     sectors = np.where(np.isfinite(c("sectors")) & ~blind, c("sectors"), np.nan).T
-    cmap = matplotlib.colormaps["viridis"].copy()
-    cmap.set_bad("#b0b0b0")
+    cmap = matplotlib.colormaps["viridis"].with_extremes(bad="#b0b0b0")
     extent = (float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1.0, -0.5, 8.5)
     image = ax.imshow(
         np.ma.masked_invalid(sectors),
