@@ -35,6 +35,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     parser.add_argument("--episodes", type=int, default=50, help="evaluation episodes")
     parser.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=None,
+        help="policy checkpoint to run (default: the shipped train/pretrained/policy.pt)",
+    )
+    parser.add_argument(
         "--skip", action="append", default=[], help="skip a step by name (repeatable)"
     )
 
@@ -68,9 +74,9 @@ def _cli(*argv: str) -> None:
         raise RuntimeError(f"`mapless {' '.join(argv)}` exited with {code}")
 
 
-def shipped_checkpoint() -> Path:
-    """The shipped pretrained checkpoint (train/pretrained/policy.pt)."""
-    path = PRETRAINED_DIR / "policy.pt"
+def shipped_checkpoint(args: argparse.Namespace) -> Path:
+    """The checkpoint the demo runs: ``--checkpoint``, or the shipped pretrained one."""
+    path: Path = args.checkpoint or PRETRAINED_DIR / "policy.pt"
     if not path.exists():
         raise FileNotFoundError(f"the shipped policy {path} is missing; run `make train`")
     return path
@@ -80,7 +86,7 @@ def step_evaluate(out: Path, args: argparse.Namespace) -> dict[str, Any]:
     """The shipped policy on held-out procedural layouts (no training needed)."""
     _cli(
         "eval",
-        str(shipped_checkpoint()),
+        str(shipped_checkpoint(args)),
         "--scenario",
         "procedural",
         "--episodes",
@@ -95,7 +101,7 @@ def step_evaluate(out: Path, args: argparse.Namespace) -> dict[str, Any]:
 
 def step_export(out: Path, args: argparse.Namespace) -> dict[str, Any]:
     """Export the shipped checkpoint to ONNX (verified on every export) and inspect it."""
-    _cli("export", str(shipped_checkpoint()), "-o", str(out / "policy.onnx"))
+    _cli("export", str(shipped_checkpoint(args)), "-o", str(out / "policy.onnx"))
     _cli("inspect", str(out / "policy.onnx"))
     return {}
 
