@@ -380,6 +380,8 @@ def select_topics(
 
 
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+#: Transform topics copied into the output bag when the recording has them.
+TF_TOPICS = ("/tf", "/tf_static")
 #: Frames a LiDAR's mount yaw is measured from, in order of preference (REP 105).
 BASE_FRAMES = ("base_link", "base_footprint")
 
@@ -1144,7 +1146,8 @@ def _to_store(msg: Any, store: Any) -> Any:
 
 
 class _OutputBag:
-    """The MCAP bag of original scan/odom messages plus the policy's commands."""
+    """The MCAP bag: the original scan, odometry and /tf, /tf_static messages plus the
+    policy's commands."""
 
     def __init__(self, path: Path, reader: Any, topics: BagTopics) -> None:
         _, rosbag2, _ = _rosbags()
@@ -1158,6 +1161,9 @@ class _OutputBag:
         self.conns[topics.scan.name] = add(topics.scan.name, LASER_SCAN, typestore=self.store)
         if topics.odom is not None:
             self.conns[topics.odom.name] = add(topics.odom.name, ODOMETRY, typestore=self.store)
+        for t in topics.topics:  # transforms, so viewers can place the scans
+            if t.name in TF_TOPICS and t.msgtype == TF_MESSAGE and t.name not in self.conns:
+                self.conns[t.name] = add(t.name, TF_MESSAGE, typestore=self.store)
         self.cmd = add(POLICY_TOPICS["cmd_vel"], TWIST, typestore=self.store)
         self.wheels = add(POLICY_TOPICS["wheels"], FLOAT64_ARRAY, typestore=self.store)
         self.status = add(POLICY_TOPICS["status"], STRING, typestore=self.store)
@@ -1458,6 +1464,9 @@ def _replay_into(
             wanted[topics.odom.name] = ODOMETRY
         if topics.cmd is not None:
             wanted[topics.cmd.name] = topics.cmd.msgtype
+        if opts.write_bag:
+            for name in TF_TOPICS:
+                wanted.setdefault(name, TF_MESSAGE)
         conns = [c for c in reader.connections if wanted.get(c.topic) == c.msgtype]
         odom_count = 0
         bad_odom = 0
@@ -1489,6 +1498,7 @@ def _replay_into(
             if now > progress["next_log"]:
                 progress["next_log"] = now + PROGRESS_EVERY_S
                 logger.info("%s: %d of %d scans replayed", bag_path.name, table.n, total)
+            batch: BatchResult | None = None
             if pending and pending_key is not None:
                 a_min, a_inc, r_min, r_max, beams, frame = pending_key
                 ranges = np.stack([np.asarray(row[2].ranges) for row in pending])
@@ -1507,15 +1517,15 @@ def _replay_into(
                 table.append_batch(
                     [row[0] for row in pending], [row[1] for row in pending], beams, batch, poses
                 )
-                if out_bag is not None:
-                    try:
-                        for conn, t_ns, raw, i in outbox:
-                            out_bag.copy(conn.topic, conn.msgtype, t_ns, raw)
-                            if i >= 0:
-                                out_bag.command(t_ns, batch, i)
-                    except write_errors as exc:
-                        raise _write_error(tmp, exc) from None
-                    outbox.clear()
+            if out_bag is not None:  # everything recorded up to here, in recording order
+                try:
+                    for conn, t_ns, raw, i in outbox:
+                        out_bag.copy(conn.topic, conn.msgtype, t_ns, raw)
+                        if i >= 0 and batch is not None:
+                            out_bag.command(t_ns, batch, i)
+                except write_errors as exc:
+                    raise _write_error(tmp, exc) from None
+                outbox.clear()
             pending.clear()
 
         for conn, t_ns, raw in reader.messages(connections=conns):
@@ -1558,6 +1568,9 @@ def _replay_into(
                     pose, pose_s = odom, t_ns * 1e-9
                 else:
                     bad_odom += 1
+                if out_bag is not None:
+                    outbox.append((conn, t_ns, raw, -1))
+            elif conn.msgtype == TF_MESSAGE and topic in TF_TOPICS:
                 if out_bag is not None:
                     outbox.append((conn, t_ns, raw, -1))
             else:

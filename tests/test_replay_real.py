@@ -97,6 +97,7 @@ def test_neato_sqlite3(policy_path: Path, tmp_path: Path) -> None:
     assert summary["controller"]["mount_yaw_source"] == "/tf_static base_link <- base_laser_link"
     counts = output_bag_counts(tmp_path / "out")
     assert counts["/scan"] == 153 and counts["/odom"] == 166
+    assert counts["/tf"] == 498 and counts["/tf_static"] == 2  # so viewers can place scans
     assert counts["/mapless/cmd_vel"] == counts["/mapless/wheel_velocities"] == 153
 
 
@@ -179,6 +180,8 @@ def test_output_bag_commands_match_steps_csv(policy_path: Path, tmp_path: Path) 
             "/mapless/cmd_vel": "geometry_msgs/msg/Twist",
             "/mapless/wheel_velocities": "std_msgs/msg/Float64MultiArray",
             "/mapless/status": "std_msgs/msg/String",
+            "/tf": "tf2_msgs/msg/TFMessage",
+            "/tf_static": "tf2_msgs/msg/TFMessage",
         }
         mapless = [c for c in reader.connections if c.topic.startswith("/mapless/")]
         for conn, t_ns, raw in reader.messages(connections=mapless):

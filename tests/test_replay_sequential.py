@@ -124,3 +124,21 @@ def test_replay_equals_feeding_the_controller_message_by_message(tmp_path: Path)
     assert faults["no_valid_frontal_beam"] == 1
     assert summary["scan"]["beams"] == [181, 360, 720]
     assert any("non-finite pose" in w for w in summary["warnings"])
+
+
+def test_output_bag_keeps_every_message_including_after_the_last_scan(tmp_path: Path) -> None:
+    bag = varied_bag(tmp_path / "varied")  # odometry continues 93 ms after the last scan
+    replay_bag(
+        bag, GoalSeekingStub(), tmp_path / "out", ReplayOptions(goal=(5.0, 2.0), plots=False)
+    )
+    with open_bag(bag) as reader:
+        original = {c.topic: c.msgcount for c in reader.connections}
+        last_scan = max(t for c, t, _ in reader.messages() if c.topic == "/scan")
+        last_odom = max(t for c, t, _ in reader.messages() if c.topic == "/odom")
+    assert last_odom > last_scan
+    with open_bag(tmp_path / "out" / "replay_bag") as reader:
+        written = {c.topic: c.msgcount for c in reader.connections}
+        times = [t for _, t, _ in reader.messages()]
+    assert written["/scan"] == original["/scan"] and written["/odom"] == original["/odom"]
+    assert written["/mapless/cmd_vel"] == original["/scan"]
+    assert times == sorted(times) and times[-1] == last_odom
