@@ -954,10 +954,17 @@ def plot_histogram(report: dict[str, Any], path: Path) -> Path | None:
         return None
     order = [
         n
-        for n in ("idle_1core", "idle_2core", "beams_720", "load_2core_prio", "load_2core")
+        for n in (
+            "idle_1core",
+            "idle_1core_fifo",
+            "beams_720",
+            "load_2core",
+            "load_2core_prio",
+            "load_2core_fifo",
+        )
         if n in samples
     ]
-    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
+    fig, ax = plt.subplots(figsize=(9, 5), dpi=110)
     low = min(float(samples[n].min()) for n in order) / 1000.0
     high = max(float(samples[n].max()) for n in order) / 1000.0
     bins = np.geomspace(max(low * 0.9, 1.0), max(high * 1.1, 100.0), 160)
