@@ -113,12 +113,22 @@ def overview(model: Path) -> str:
     return "\n".join(lines)
 
 
+def _between(text: str, marker: str, body: str) -> str:
+    """Replace what lies between <!-- marker:start --> and <!-- marker:end --> with body."""
+    start, end = f"<!-- {marker}:start -->", f"<!-- {marker}:end -->"
+    head, rest = text.split(start, 1)
+    return head + start + "\n" + body + "\n" + end + rest.split(end, 1)[1]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bag", type=Path, default=DEFAULT_BAG)
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     parser.add_argument("--prefix", default="replay_neato")
     parser.add_argument("--json", action="store_true", help="also print the summary numbers")
+    parser.add_argument(
+        "--write-doc", action="store_true", help="put the tables into docs/replay.md"
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "report"
@@ -126,11 +136,22 @@ def main() -> None:
         for name in ("sectors.png", "commands.png", "trajectory.png"):
             if (out / name).exists():
                 shutil.copy(out / name, IMG / f"{args.prefix}_{name}")
-    print(markdown(summary))
+    report = markdown(summary)
+    table = overview(args.model)
+    print(report, table, sep="\n\n")
     if args.json:
         print(json.dumps(summary, indent=2))
-    print()
-    print(overview(args.model))
+    if args.write_doc:
+        doc = REPO / "docs" / "replay.md"
+        text = _between(doc.read_text(), "replay-report", report)
+        text = _between(text, "replay-overview", table)
+        ratio = summary["agreement"]["angular_sign_agreement"] if summary["agreement"] else None
+        start, end = "<!-- replay-ratio -->", "<!-- /replay-ratio -->"
+        head, rest = text.split(start, 1)
+        text = head + start + _f(None if ratio is None else 100 * ratio, ".0f") + "%" + end
+        text += rest.split(end, 1)[1]
+        doc.write_text(text)
+        print(f"updated {doc}")
 
 
 if __name__ == "__main__":
