@@ -42,6 +42,10 @@ class TrainConfig:
         domain_randomization: train with the simulator's ``training`` randomization preset
             (sensor noise, dropout, latency, wheel noise, slip, robot scale); tests never are.
         reward: simulator reward, ``shaped`` or ``paper``.
+        sensor: simulated LiDAR profile; ``lds01_frontal`` (the LDS-01's 181 frontal beams)
+            gives the same sectors as ``lds01`` (360 beams) at about twice the speed.
+        sim_workers: training env worker processes (2: half the worlds on the second core;
+            identical results).
         final_eval_episodes: held-out episodes evaluated at the end (0: skip).
         final_eval_maps: also evaluate the final policy in the shared maps (if present).
         final_eval_map_episodes: episodes per shared map in the final evaluation.
@@ -64,6 +68,8 @@ class TrainConfig:
     stop_at_target: bool = True
     domain_randomization: bool = False
     reward: str = "shaped"
+    sensor: str = "lds01"
+    sim_workers: int = 1
     final_eval_episodes: int = 200
     final_eval_maps: bool = False
     final_eval_map_episodes: int = 20

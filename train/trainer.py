@@ -107,9 +107,11 @@ def _env_kwargs(config: TrainConfig, training: bool = True) -> dict[str, Any]:
     """Simulator options of the training (or test) envs."""
     if config.scenario == "toy":
         return {}
-    kwargs: dict[str, Any] = {"reward": config.reward}
+    kwargs: dict[str, Any] = {"reward": config.reward, "sensor": config.sensor}
     if training and config.domain_randomization:
         kwargs["randomization"] = "training"
+    if training and config.sim_workers > 1:
+        kwargs["num_workers"] = config.sim_workers
     return kwargs
 
 
@@ -387,6 +389,8 @@ class Trainer:
                 self.save(LAST)
         finally:
             bar.close()
+            self.env.close()
+            self.eval_env.close()
         final = self.final_evaluation() if config.final_eval_episodes > 0 else None
         result = self.result(final)
         write_json(result.to_dict(), self.run_dir / "summary.json")
