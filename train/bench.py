@@ -32,6 +32,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--time-budget", type=float, default=1200.0, help="limit of the --to-target run (s)"
     )
+    parser.add_argument("--sensor", default="lds01", help="simulated LiDAR (lds01_frontal: faster)")
+    parser.add_argument("--sim-workers", type=int, default=1, help="simulator worker processes")
+    parser.add_argument("--num-envs", type=int, default=None, help="override ppo.num_envs")
     parser.add_argument("--out", metavar="JSON", help="write the results here")
     parser.add_argument(
         "--config", metavar="JSON", help="training config to benchmark (default: the defaults)"
@@ -45,7 +48,13 @@ def _config(args: argparse.Namespace, run_dir: Path, **overrides: Any) -> Any:
 
     base = TrainConfig.load(args.config) if args.config else TrainConfig()
     model = dataclasses.replace(base.model, arch=args.arch)
+    ppo = base.ppo
+    if args.num_envs:
+        ppo = dataclasses.replace(ppo, num_envs=args.num_envs)
     fields = dict(
+        ppo=ppo,
+        sensor=args.sensor,
+        sim_workers=args.sim_workers,
         scenario=args.scenario,
         seed=args.seed,
         run_dir=str(run_dir),
@@ -66,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
     results: dict[str, Any] = {
         "scenario": args.scenario,
         "arch": args.arch,
+        "sensor": args.sensor,
+        "sim_workers": args.sim_workers,
         "machine": f"{platform.machine()}, {os.cpu_count()} cpus",
         "load_avg_at_start": os.getloadavg()[0],
     }
