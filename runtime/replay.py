@@ -1730,6 +1730,9 @@ def replay_bags(
 ) -> dict[str, Any]:
     """Replay several bags; one bag writes into ``out_dir``, several into ``out_dir/NAME``.
 
+    With several bags the whole set is written into one temporary folder that replaces
+    ``out_dir`` when every bag is done, so a failure in any bag leaves no partial set.
+
     Returns:
         ``{"out_dir": ..., "bags": [summary, ...]}``; with several bags the same object is
         written to ``out_dir/index.json``.
@@ -1745,18 +1748,27 @@ def replay_bags(
     if len(set(names)) != len(names):
         names = [f"{i:02d}_{n}" for i, n in enumerate(names)]
     opts = options or ReplayOptions()
-    if out.exists() and any(out.iterdir()) and not opts.overwrite:
+    # All bags go into one temporary folder that replaces out_dir at the end, as one bag does.
+    tmp = _prepare_out_dir(out, opts.overwrite)
+    inner = dataclasses.replace(opts, overwrite=False)
+    try:
+        summaries = []
+        for bag, name in zip(bags, names, strict=True):
+            s = replay_bag(bag, policy, tmp / name, inner, contract)
+            s["out_dir"] = str(out / name)
+            s["model"] = _describe_model(model, policy)
+            summaries.append(s)
+        index = {"out_dir": str(out), "bags": summaries}
+        (tmp / "index.json").write_text(json.dumps(json_safe(index), indent=2) + "\n")
+        _commit_out_dir(tmp, out)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
         raise MaplessRuntimeError(
-            f"output folder {str(out)!r} exists and is not empty; choose another --out or pass "
-            "--force to replace it"
-        )
-    summaries = []
-    for bag, name in zip(bags, names, strict=True):
-        s = replay_bag(bag, policy, out / name, options, contract)
-        s["model"] = _describe_model(model, policy)
-        summaries.append(s)
-    index = {"out_dir": str(out), "bags": summaries}
-    (out / "index.json").write_text(json.dumps(json_safe(index), indent=2) + "\n")
+            f"cannot write the replay output to {str(out)!r}: {exc.strerror or exc}"
+        ) from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     return index
 
 

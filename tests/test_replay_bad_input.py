@@ -409,3 +409,31 @@ def test_contract_comes_from_the_policy_file(
     err = capsys.readouterr().err
     assert code == 2 and "robot.name" in err and "Traceback" not in err
     assert not (tmp_path / "b").exists()
+
+
+def test_several_bags_are_all_or_nothing(good_bag: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    with pytest.raises(MaplessRuntimeError, match="does not exist"):
+        replay_bags([good_bag, tmp_path / "missing.bag"], GoalSeekingStub(), out, FAST)
+    assert not out.exists() and [p.name for p in tmp_path.iterdir()] == []
+    # A set replaces an earlier single-bag report completely (with overwrite).
+    replay_bag(good_bag, GoalSeekingStub(), out, FAST)
+    assert (out / "steps.csv").exists()
+    second = write_ros2_bag(tmp_path / "bags2" / "second", [])  # empty: fails in the middle
+    with pytest.raises(MaplessRuntimeError, match="is empty"):
+        replay_bags(
+            [good_bag, second],
+            GoalSeekingStub(),
+            out,
+            ReplayOptions(plots=False, write_bag=False, overwrite=True),
+        )
+    assert (out / "steps.csv").exists()  # the old report is untouched
+    result = replay_bags(
+        [good_bag, good_bag],
+        GoalSeekingStub(),
+        out,
+        ReplayOptions(plots=False, write_bag=False, overwrite=True),
+    )
+    assert sorted(p.name for p in out.iterdir()) == ["00_good", "01_good", "index.json"]
+    assert [Path(s["out_dir"]) for s in result["bags"]] == [out / "00_good", out / "01_good"]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
