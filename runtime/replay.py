@@ -145,7 +145,6 @@ class BagTopics:
         scan: the LaserScan topic.
         odom: the nav_msgs/Odometry topic, or None.
         cmd: the recorded command topic (Twist or TwistStamped), or None.
-        cmd_type: the message type of ``cmd``.
         unknown: topics whose message type rosbags cannot decode (skipped), "topic (type)".
         topics: every topic in the bag.
     """
@@ -1635,7 +1634,10 @@ def _replay_into(
     times = c("bag_time_ns")
     periods = np.diff(times) * 1e-9
     plots = write_plots(table, tmp, bag_path.name, contract.max_range_m) if opts.plots else []
-    first = table.details
+    fault_details: dict[str, str] = {}  # the first detail of each fault reason
+    for reason, detail in zip(table.faults(), table.details, strict=True):
+        if reason and reason not in fault_details:
+            fault_details[reason] = detail
     summary: dict[str, Any] = {
         "mapless_version": __version__,
         "bag": {
@@ -1672,7 +1674,8 @@ def _replay_into(
             "accel_limit": opts.accel_limit,
         },
         **numbers,
-        "first_fault_detail": next((d for d in first if d), ""),
+        "first_fault_detail": next(iter(fault_details.values()), ""),
+        "fault_details": fault_details,
         "warnings": warnings,
         "outputs": ["steps.csv", "summary.json", *plots]
         + (["replay_bag"] if opts.write_bag else []),

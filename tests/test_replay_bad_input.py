@@ -216,6 +216,8 @@ def test_odd_scans_become_faults_not_errors(store, tmp_path: Path) -> None:  # t
     ]
     assert steps["sector_0"][2] == "nan" and steps["n_beams"][2] == "0"
     assert summary["first_fault_detail"] == "no valid beam in the frontal 180°"
+    assert "no beam falls in" in summary["fault_details"]["scan_geometry"]
+    assert "no beams" in summary["fault_details"]["scan_invalid"]
     flags = [
         [steps[f"blind_{k}"][i] for k in range(9)] + [steps["scan_fault"][i]] for i in range(6)
     ]
