@@ -106,6 +106,9 @@ def report_lines(summary: dict[str, Any]) -> list[str]:
             f"{_fmt(agreement['angular_sign_agreement'], '.2f')}, correlation "
             f"{_fmt(agreement['angular_correlation'], '.2f')}"
         )
+    for reason, detail in summary.get("fault_details", {}).items():
+        text = detail if len(detail) <= 240 else detail[:237] + "..."
+        lines.append(f"  first {reason}: {text}")
     for warning in summary.get("warnings", []):
         lines.append(f"  warning: {warning}")
     lines.append(f"  report: {summary['out_dir']}")
