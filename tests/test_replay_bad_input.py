@@ -439,3 +439,28 @@ def test_several_bags_are_all_or_nothing(good_bag: Path, tmp_path: Path) -> None
     assert sorted(p.name for p in out.iterdir()) == ["00_good", "01_good", "index.json"]
     assert [Path(s["out_dir"]) for s in result["bags"]] == [out / "00_good", out / "01_good"]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.parametrize("mode", ["MESSAGE", "FILE"])
+def test_compressed_bags(store, tmp_path: Path, mode: str) -> None:  # type: ignore[no-untyped-def]
+    from rosbags.rosbag2 import Writer
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+    bag = tmp_path / "zstd"
+    writer = Writer(bag, version=9)
+    writer.set_compression(CompressionMode[mode], CompressionFormat.ZSTD)
+    writer.open()
+    conns: dict[str, object] = {}
+    for m in simple_bag_messages(store, n_scans=10):
+        if m.topic not in conns:
+            conns[m.topic] = writer.add_connection(m.topic, m.msgtype, typestore=store)
+        writer.write(conns[m.topic], m.t_ns, store.serialize_cdr(m.msg, m.msgtype))  # type: ignore[arg-type]
+    writer.close()
+    summary = replay_bag(
+        bag,
+        GoalSeekingStub(),
+        tmp_path / "out",
+        ReplayOptions(goal=(2.0, 1.0), plots=False, write_bag=False),
+    )
+    assert summary["n_scans"] == 10 and summary["n_policy_steps"] == 10
+    assert summary["agreement"]["n"] > 0
