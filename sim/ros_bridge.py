@@ -682,6 +682,40 @@ def run_closed_loop(
     return closed_loop(model_path, scenario, seed, timeout_s, **kwargs).as_dict()
 
 
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m mapless.sim.ros_bridge --model POLICY.onnx [--scenario paper] ...``:
+    one closed-loop episode (simulator ↔ ``mapless node`` over DDS), summary as JSON."""
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog="python -m mapless.sim.ros_bridge", description=main.__doc__
+    )
+    parser.add_argument("--model", required=True, help="ONNX policy for the node")
+    parser.add_argument("--scenario", default="easy", help="simulator scenario (default: easy)")
+    parser.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
+    parser.add_argument("--timeout", type=float, default=60.0, help="wall-clock limit, s")
+    parser.add_argument("--domain-id", type=int, default=None, help="ROS domain (default: random)")
+    parser.add_argument(
+        "--realtime", action="store_true", help="pace the loop at the control period"
+    )
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        result = run_closed_loop(
+            args.model,
+            args.scenario,
+            args.seed,
+            args.timeout,
+            domain_id=args.domain_id,
+            realtime=args.realtime,
+        )
+    except SimError as exc:
+        sys.stderr.write(f"ros_bridge: error: {exc}\n")
+        return 2
+    print(json.dumps(result, indent=2))
+    return 0 if result["outcome"] == "goal" else 1
+
+
 __all__ = [
     "LOCALHOST_ENV",
     "OUTCOMES",
@@ -689,9 +723,13 @@ __all__ = [
     "NodeProcess",
     "RosEndpoint",
     "closed_loop",
+    "main",
     "make_scan",
     "measure_node_latency",
     "node_command",
     "random_domain_id",
     "run_closed_loop",
 ]
+
+if __name__ == "__main__":
+    raise SystemExit(main())
