@@ -226,14 +226,18 @@ def _rebuild(msg: Any, store: Any) -> Any:
     )
 
 
-def write_ros1_bag(path: Path, messages: Iterable[Message]) -> Path:
-    """Write a ROS 1 bag with the rosbags writer (ROS 1 Noetic types)."""
+def write_ros1_bag(path: Path, messages: Iterable[Message], compression: str = "") -> Path:
+    """Write a ROS 1 bag with the rosbags writer (ROS 1 Noetic types; chunks optionally
+    compressed with "BZ2" or "LZ4")."""
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 
     store1 = get_typestore(Stores.ROS1_NOETIC)
     msgs = list(messages)
-    with Writer(path) as writer:
+    writer = Writer(path)
+    if compression:
+        writer.set_compression(Writer.CompressionFormat[compression])
+    with writer:
         conns: dict[str, Any] = {}
         for m in msgs:
             if m.topic not in conns:

@@ -464,3 +464,11 @@ def test_compressed_bags(store, tmp_path: Path, mode: str) -> None:  # type: ign
     )
     assert summary["n_scans"] == 10 and summary["n_policy_steps"] == 10
     assert summary["agreement"]["n"] > 0
+
+
+@pytest.mark.parametrize("compression", ["BZ2", "LZ4"])
+def test_compressed_ros1_bags(store, tmp_path: Path, compression: str) -> None:  # type: ignore[no-untyped-def]
+    bag = write_ros1_bag(tmp_path / "c.bag", simple_bag_messages(store, n_scans=8), compression)
+    summary = replay_bag(bag, GoalSeekingStub(), tmp_path / "out", ReplayOptions(goal=(2.0, 1.0)))
+    assert summary["bag"]["storage"] == "rosbag1" and summary["n_policy_steps"] == 8
+    assert (tmp_path / "out" / "replay_bag" / "metadata.yaml").exists()
