@@ -40,7 +40,7 @@ from mapless.sim.config import SimConfig
 from mapless.sim.errors import SimError
 from mapless.sim.layout import Layout
 from mapless.sim.noise import StepNoise, normal, uniform
-from mapless.sim.raycast import cast_rays_padded, clearance
+from mapless.sim.raycast import cast_rays_padded
 from mapless.sim.rewards import RewardInputs, get_reward
 from mapless.sim.sampling import GoalSpec, StartGoalSampler, line_of_sight
 from mapless.sim.scenarios import (
@@ -214,6 +214,9 @@ class BatchSim:
         self.mov_dir = np.ones((n, k))
         self.mov_len = np.ones((n, k))
         self.mov_pos = np.zeros((n, k, 2))
+        self._dt_nominal = np.full(n, self.dt)
+        self._ones2 = np.ones((n, 2))
+        self._zeros2 = np.zeros((n, 2))
         self.seg_pad = np.full((n, 0, 4), FAR)
         self.circ_pad = np.full((n, k, 3), FAR)
         self.circ_pad[..., 2] = 0.0
@@ -591,16 +594,16 @@ class BatchSim:
             -self.true_max_wheel[:, None],
             self.true_max_wheel[:, None],
         )
-        dt = np.full(n, self.dt)
+        dt = self._dt_nominal
         if "jitter" in self.noise:
             dt = dt * (
                 1.0
                 + self.rand.control_jitter * (2.0 * self.noise["jitter"].take(all_envs)[:, 0] - 1.0)
             )
-        noise_f = np.ones((n, 2))
+        noise_f = self._ones2
         if "wheel_noise" in self.noise:
             noise_f = 1.0 + self.rand.wheel_noise_std * self.noise["wheel_noise"].take(all_envs)
-        slip = np.zeros((n, 2))
+        slip = self._zeros2
         if "slip" in self.noise:
             slip = self.rand.slip_max * self.noise["slip"].take(all_envs)
         k_sub = self.config.substeps
@@ -645,13 +648,14 @@ class BatchSim:
             mov_before, mov_after = self._advance_moving(dt)
             sweep += self.config.moving_obstacle_speed_mps * dt
         # ---- collisions: numpy broad phase, pymunk narrow phase
-        seg_env, segs, circ_env, circs = self._geometry()  # obstacles at their new positions
+        if self.n_moving:
+            self._geometry()  # write the obstacles' new positions into circ_pad
+        circs = self.circ_pad
         if self.n_moving and mov_before is not None:
             # broad phase against the obstacles' positions at the start of the step
-            circs = circs.reshape(n, -1, 3).copy()
+            circs = circs.copy()
             circs[:, self.n_static_circles :, 0:2] = mov_before
-            circs = circs.reshape(-1, 3)
-        clear0 = clearance(self.pose[:, :2], all_envs, seg_env, segs, circ_env, circs, n)
+        clear0 = _clearance_many(self.pose[None, :, :2], self.seg_pad, circs)[0]
         near = np.flatnonzero(clear0 <= self.body_radius + sweep + 1e-6)
         collided = np.zeros(n, dtype=bool)
         final_pose = poses[-1].copy()

@@ -15,11 +15,14 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from mapless.sim.env import make_env
-from mapless.sim.policies import goal_seeking_policy
+from mapless.sim.policies import load_policy
 from mapless.sim.render import render_world
 
 OUT = Path("docs/img")
 MAPS = Path("../shared/data/maps")
+#: The shipped trained policy (mapless.train + mapless export); the heuristic if it is missing.
+PRETRAINED = Path("train/pretrained/policy.onnx")
+POLICY = str(PRETRAINED) if PRETRAINED.exists() else "heuristic"
 
 
 def frame_after(
@@ -27,7 +30,7 @@ def frame_after(
 ) -> np.ndarray:
     env = make_env(scenario, render_mode="rgb_array", **config)
     obs, _ = env.reset(seed=seed)
-    policy = goal_seeking_policy()
+    policy = load_policy(POLICY)
     for _ in range(steps):
         obs, _r, term, trunc, _i = env.step(policy(obs))
         if term or trunc:
@@ -62,7 +65,16 @@ def scenarios_png() -> None:
 
 def gifs() -> None:
     runs = [
-        ["--scenario", "procedural", "--seed", "3", "--out", str(OUT / "sim_procedural.gif")],
+        [
+            "--scenario",
+            "procedural",
+            "--split",
+            "test",
+            "--seed",
+            "5",
+            "--out",
+            str(OUT / "sim_procedural.gif"),
+        ],
     ]
     tb3 = MAPS / "turtlebot3_world" / "map.yaml"
     if tb3.exists():
@@ -73,7 +85,7 @@ def gifs() -> None:
                 "--map-yaml",
                 str(tb3),
                 "--seed",
-                "0",
+                "3",
                 "--out",
                 str(OUT / "sim_map_turtlebot3_world.gif"),
             ]
@@ -87,7 +99,7 @@ def gifs() -> None:
                 "--map-yaml",
                 str(willow),
                 "--seed",
-                "0",
+                "7",
                 "--frame-stride",
                 "3",
                 "--out",
@@ -102,7 +114,7 @@ def gifs() -> None:
                 "mapless.runtime.cli",
                 "sim",
                 "--policy",
-                "heuristic",
+                POLICY,
                 "--size",
                 "360",
                 *args,
