@@ -718,7 +718,8 @@ class StepTable:
 
 
 def csv_columns() -> list[str]:
-    """The header of ``steps.csv``, in order (documented in docs/replay.md)."""
+    """The header of ``steps.csv``, in order (documented in docs/replay.md): the numbers
+    first, then the flags and the controller state and fault."""
     return [
         "step",
         "bag_time_ns",
@@ -726,8 +727,6 @@ def csv_columns() -> list[str]:
         "header_stamp_s",
         "n_beams",
         *(f"sector_{k}" for k in range(N_SECTORS)),
-        *(f"blind_{k}" for k in range(N_SECTORS)),
-        "scan_fault",
         *(f"obs_{name}" for name in STATE_LAYOUT),
         "raw_action_left",
         "raw_action_right",
@@ -739,8 +738,6 @@ def csv_columns() -> list[str]:
         "wheel_right_radps",
         "linear_x",
         "angular_z",
-        "state",
-        "fault",
         "pose_x",
         "pose_y",
         "pose_yaw",
@@ -748,6 +745,10 @@ def csv_columns() -> list[str]:
         "recorded_linear_x",
         "recorded_angular_z",
         "inference_us",
+        *(f"blind_{k}" for k in range(N_SECTORS)),
+        "scan_fault",
+        "state",
+        "fault",
     ]
 
 
@@ -764,14 +765,12 @@ def write_steps_csv(table: StepTable, path: Path) -> None:
     n = table.n
     c = table.column
     t0 = int(c("bag_time_ns")[0]) if n else 0
-    # (format, column getter) in csv_columns() order, after step and bag_time_ns.
-    before: list[tuple[str, npt.NDArray[Any]]] = [
+    # (format, column) in csv_columns() order between bag_time_ns and the flags.
+    numbers: list[tuple[str, npt.NDArray[Any]]] = [
         ("%.6f", ((c("bag_time_ns") - t0) * 1e-9)[:, None]),
         ("%.6f", c("header_stamp_s")[:, None]),
         ("%d", c("n_beams")[:, None]),
         ("%.6g", c("sectors")),
-    ]
-    after: list[tuple[str, npt.NDArray[Any]]] = [
         ("%.7g", c("obs")),
         ("%.7g", c("raw_action")),
         ("%.9g", c("action")),
@@ -779,20 +778,14 @@ def write_steps_csv(table: StepTable, path: Path) -> None:
         ("%.9g", c("wheel_radps")),
         ("%.9g", c("linear_x")[:, None]),
         ("%.9g", c("angular_z")[:, None]),
-    ]
-    tail: list[tuple[str, npt.NDArray[Any]]] = [
         ("%.9g", c("pose")),
         ("%.6g", c("goal_distance_m")[:, None]),
         ("%.9g", c("recorded")),
         ("%.3f", (c("inference_s") * 1e6)[:, None]),
     ]
-
-    def fmt(columns: list[tuple[str, npt.NDArray[Any]]]) -> str:
-        return ",".join(",".join([f] * a.shape[1]) for f, a in columns)
-
+    number_fmt = ",".join(",".join([f] * a.shape[1]) for f, a in numbers)
     # step and bag time (ns, beyond float64's exact integers) are formatted from ints; the 9
     # blind flags and scan_fault as one of 1024 precomputed strings.
-    row_fmt = f"%d,%d,{fmt(before)},%s,{fmt(after)},%s,%s,{fmt(tail)}\n"
     flag_bits = c("blind").astype(np.int64) @ (1 << np.arange(N_SECTORS)) + (
         c("scan_fault").astype(np.int64) << N_SECTORS
     )
@@ -802,24 +795,13 @@ def write_steps_csv(table: StepTable, path: Path) -> None:
         f.write(",".join(csv_columns()) + "\n")
         for a in range(0, n, CSV_CHUNK):
             b = min(a + CSV_CHUNK, n)
-            pre = np.hstack([x[a:b].astype(np.float64) for _, x in before]).tolist()
-            post = np.hstack([x[a:b].astype(np.float64) for _, x in after]).tolist()
-            tails = np.hstack([x[a:b].astype(np.float64) for _, x in tail]).tolist()
+            rows = np.hstack([x[a:b].astype(np.float64) for _, x in numbers]).tolist()
             times = c("bag_time_ns")[a:b].tolist()
             flags = [_FLAG_TEXT[k] for k in flag_bits[a:b].tolist()]
             f.write(
                 "".join(
-                    row_fmt
-                    % (
-                        a + k,
-                        times[k],
-                        *pre[k],
-                        flags[k],
-                        *post[k],
-                        states[a + k],
-                        faults[a + k],
-                        *tails[k],
-                    )
+                    f"{a + k},{times[k]},{number_fmt % tuple(rows[k])},{flags[k]},"
+                    f"{states[a + k]},{faults[a + k]}\n"
                     for k in range(b - a)
                 )
             )
