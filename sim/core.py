@@ -130,6 +130,8 @@ class World:
     body: pymunk.Body = field(repr=False)
     shape: pymunk.Shape = field(repr=False)
     moving_bodies: list[pymunk.Body] = field(default_factory=list, repr=False)
+    static_body: pymunk.Body | None = field(default=None, repr=False)
+    static_shapes: list[pymunk.Shape] = field(default_factory=list, repr=False)
     edges: F64 = field(default_factory=lambda: np.zeros((0, 4)))
     anchor: F64 = field(default_factory=lambda: np.zeros(2))
     mount_error: float = 0.0
@@ -294,7 +296,7 @@ class BatchSim:
         start_pose, goal_xy = sampler.sample(
             np.random.default_rng(int(seeds[_S_STARTGOAL])), start=start, goal=goal
         )
-        world = self._build_world(layout, sampler, true_robot, scale, start_pose)
+        world = self._build_world(layout, sampler, true_robot, scale, start_pose, self.worlds[i])
         world.range_bias = r.range_bias_max_m * (2.0 * ep["range_bias_max_m"] - 1.0)
         if r.max_range_clip_min_m > 0:
             lo = min(r.max_range_clip_min_m, self.sensor.range_max_m)
@@ -338,13 +340,17 @@ class BatchSim:
         robot: RobotProfile,
         scale: float,
         start: F64,
+        previous: World | None = None,
     ) -> World:
         space = pymunk.Space()
-        body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-        if robot.footprint:
-            shape: pymunk.Shape = pymunk.Poly(body, [tuple(p) for p in robot.footprint])
+        if previous is not None and previous.robot == robot:
+            body, shape = previous.body, previous.shape  # never added to a space: reusable
         else:
-            shape = pymunk.Circle(body, robot.footprint_radius_m)
+            body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            if robot.footprint:
+                shape = pymunk.Poly(body, [tuple(p) for p in robot.footprint])
+            else:
+                shape = pymunk.Circle(body, robot.footprint_radius_m)
         world = World(
             layout=layout,
             sampler=sampler,
@@ -355,29 +361,49 @@ class BatchSim:
             shape=shape,
             scale=scale,
         )
-        self._fill_space(world, start[:2])
+        self._fill_space(world, start[:2], previous)
         return world
 
-    def _fill_space(self, world: World, center: F64) -> None:
-        """(Re)build the world's pymunk space and local edge set around ``center``."""
+    def _fill_space(self, world: World, center: F64, previous: World | None = None) -> None:
+        """(Re)build the world's pymunk space and local edge set around ``center``.
+
+        Every episode (and every re-crop) gets a new ``pymunk.Space``. The static shapes of
+        the env's previous episode are moved into it when the layout is the same and
+        uncropped (building shapes is the expensive part, not the space).
+        """
         layout = world.layout
         space = pymunk.Space()  # fresh: Chipmunk keeps hidden contact caches
-        sb = space.static_body
         edges = layout.edges
-        if edges.shape[0] > CROP_EDGE_COUNT:
+        cropped = edges.shape[0] > CROP_EDGE_COUNT
+        if cropped:
             edges = _edges_near(edges, center, self.sensor.range_max_m + 2 * RECROP_DISTANCE_M)
         world.edges = edges
         world.anchor = np.array(center, dtype=np.float64)
-        shapes: list[pymunk.Shape] = []
-        if layout.edges_are_collision:
-            shapes += [pymunk.Segment(sb, (e[0], e[1]), (e[2], e[3]), 0.0) for e in edges]
+        if (
+            previous is not None
+            and previous.layout is layout
+            and not cropped
+            and previous.static_body is not None
+        ):
+            static, shapes = previous.static_body, previous.static_shapes
+            previous.space.remove(static, *shapes)
+            previous.static_body = None
         else:
-            shapes += [pymunk.Poly(sb, [tuple(p) for p in poly]) for poly in layout.polygons]
-        shapes += [
-            pymunk.Circle(sb, float(c[2]), (float(c[0]), float(c[1]))) for c in layout.circles
-        ]
-        if shapes:
-            space.add(*shapes)
+            static = pymunk.Body(body_type=pymunk.Body.STATIC)
+            shapes = []
+            if layout.edges_are_collision:
+                shapes += [pymunk.Segment(static, (e[0], e[1]), (e[2], e[3]), 0.0) for e in edges]
+            else:
+                shapes += [
+                    pymunk.Poly(static, [tuple(p) for p in poly]) for poly in layout.polygons
+                ]
+            shapes += [
+                pymunk.Circle(static, float(c[2]), (float(c[0]), float(c[1])))
+                for c in layout.circles
+            ]
+        space.add(static, *shapes)
+        world.static_body = static
+        world.static_shapes = shapes
         bodies = []
         for _ in range(self.n_moving):
             mb = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
