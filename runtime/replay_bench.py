@@ -207,6 +207,7 @@ def run_bench(
             "scans_per_s_best": {k: max(v) for k, v in results.items()},
             "scans_per_s_all": results,
             "scans_per_cpu_s_best": {k: max(v) for k, v in cpu.items()},
+            "scans_per_cpu_s_all": cpu,
             "load_average_1min_at_end": _loadavg(),
             "rosbags_raw_messages_per_s_best": max(msgs_per_s),
             "target_scans_per_s": 20_000,
