@@ -536,21 +536,21 @@ class BatchSim:
         ranges = cast_rays_padded(origins, base, s.n_beams, s.angle_increment_rad, segs, circs)
         return self._sensor_model(ranges, envs)
 
-    def _sensor_model(self, ranges: F64, envs: I64) -> npt.NDArray[np.float32]:
+    def _sensor_model(self, ranges: npt.NDArray[np.float32], envs: I64) -> npt.NDArray[np.float32]:
         r = self.rand
         s = self.sensor
         out = ranges
         if r.max_range_clip_min_m > 0:
-            out = np.where(out > self.range_clip[envs, None], np.inf, out)
+            out = np.where(out > self.range_clip[envs, None].astype(np.float32), np.inf, out)
         if r.range_bias_max_m > 0:
-            out = out + self.range_bias[envs, None]
+            out = out + self.range_bias[envs, None].astype(np.float32)
         if "range_noise" in self.noise:
-            out = out + r.range_noise_std_m * self.noise["range_noise"].take(envs)
-        out = np.where(out > s.range_max_m, np.inf, np.maximum(out, 0.0))
+            out = out + np.float32(r.range_noise_std_m) * self.noise["range_noise"].take(envs)
+        out = np.where(out > np.float32(s.range_max_m), np.float32(np.inf), np.maximum(out, 0))
         if "dropout" in self.noise:
-            drop = self.noise["dropout"].take(envs) < r.dropout_prob
+            drop = self.noise["dropout"].take(envs) < np.float32(r.dropout_prob)
             value = {"nan": np.nan, "inf": np.inf, "zero": 0.0}[r.dropout_value]
-            out = np.where(drop, value, out)
+            out = np.where(drop, np.float32(value), out)
         return np.asarray(out, dtype=np.float32)
 
     def _observe(self, envs: I64, fresh: npt.NDArray[np.float32], reset: bool) -> None:

@@ -12,15 +12,15 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-Draw = Callable[[np.random.Generator, tuple[int, ...]], npt.NDArray[np.float64]]
+Draw = Callable[[np.random.Generator, tuple[int, ...]], npt.NDArray[np.float32]]
 
 
-def normal(g: np.random.Generator, shape: tuple[int, ...]) -> npt.NDArray[np.float64]:
-    return g.standard_normal(shape)
+def normal(g: np.random.Generator, shape: tuple[int, ...]) -> npt.NDArray[np.float32]:
+    return g.standard_normal(shape, dtype=np.float32)
 
 
-def uniform(g: np.random.Generator, shape: tuple[int, ...]) -> npt.NDArray[np.float64]:
-    return g.random(shape)
+def uniform(g: np.random.Generator, shape: tuple[int, ...]) -> npt.NDArray[np.float32]:
+    return g.random(shape, dtype=np.float32)
 
 
 class StepNoise:
@@ -31,7 +31,7 @@ class StepNoise:
         self.shape = shape
         self.draw = draw
         self.chunk = chunk
-        self.buf = np.zeros((n_envs, chunk, *shape))
+        self.buf = np.zeros((n_envs, chunk, *shape), dtype=np.float32)
         self.cursor = np.full(n_envs, chunk, dtype=np.int64)
         self.gens: list[np.random.Generator | None] = [None] * n_envs
 
@@ -40,7 +40,7 @@ class StepNoise:
         self.gens[i] = np.random.default_rng(seed)
         self.cursor[i] = self.chunk
 
-    def take(self, envs: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
+    def take(self, envs: npt.NDArray[np.int64]) -> npt.NDArray[np.float32]:
         """The next draw of each env in ``envs``: (len(envs), *shape)."""
         empty = envs[self.cursor[envs] >= self.chunk]
         for i in empty.tolist():
