@@ -74,13 +74,13 @@ class ShapedWeights:
 SHAPED_WEIGHTS = ShapedWeights()
 
 
-def shaped_reward(x: RewardInputs) -> F64:
-    """Dense shaped reward (weights in :data:`SHAPED_WEIGHTS`).
+def shaped_reward(x: RewardInputs, weights: ShapedWeights | None = None) -> F64:
+    """Dense shaped reward (weights: ``weights`` or :data:`SHAPED_WEIGHTS`).
 
     progress·(d_prev − d)/step_length − time − proximity·max(0, 1 − min_range/0.3 m) per step;
     +goal on reaching the goal, −collision on a collision.
     """
-    w = SHAPED_WEIGHTS
+    w = weights or SHAPED_WEIGHTS
     progress = (x.prev_distance - x.distance) / x.step_length
     near = np.clip(1.0 - x.min_range / w.proximity_range_m, 0.0, 1.0)
     r = w.progress * progress - w.time - w.proximity * near
@@ -89,9 +89,20 @@ def shaped_reward(x: RewardInputs) -> F64:
     return np.asarray(r, dtype=np.float64)
 
 
+#: The first shaped weights (progress ±1 per step): learns fast at first but plateaus lower on
+#: the paper scenario; kept under the name "shaped_dense" to reproduce earlier runs.
+DENSE_WEIGHTS = ShapedWeights(progress=1.0, time=0.01, proximity=0.1)
+
+
+def shaped_dense_reward(x: RewardInputs) -> F64:
+    """:func:`shaped_reward` with :data:`DENSE_WEIGHTS`."""
+    return shaped_reward(x, DENSE_WEIGHTS)
+
+
 REWARDS: dict[str, Callable[[RewardInputs], F64]] = {
     "shaped": shaped_reward,
     "paper": paper_reward,
+    "shaped_dense": shaped_dense_reward,
 }
 
 

@@ -58,3 +58,9 @@ def test_rewards_by_name() -> None:
     assert get_reward("paper") is paper_reward and get_reward("shaped") is shaped_reward
     with pytest.raises(SimError, match="unknown reward"):
         get_reward("sparse")
+
+
+def test_shaped_dense_keeps_the_first_weights() -> None:
+    dense = get_reward("shaped_dense")
+    assert dense(inputs())[0] == pytest.approx(1.0 - 0.01)
+    assert shaped_reward(inputs())[0] == pytest.approx(0.1 - 0.005)  # default untouched
