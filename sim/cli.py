@@ -37,14 +37,57 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frame-stride", type=int, default=2, help="keep every Nth frame")
 
 
-def run(args: argparse.Namespace) -> int:
+def render_episode(
+    out: str | Path,
+    scenario: str = "procedural",
+    policy: str = "heuristic",
+    seed: int = 0,
+    steps: int = 300,
+    size: int = 360,
+    frame_stride: int = 2,
+    **config: Any,
+) -> dict[str, Any]:
+    """Roll out one episode and write it as a GIF (or its last frame as a PNG).
+
+    ``policy``: random, heuristic, a checkpoint .pt or an .onnx file. ``config``: simulator
+    options (:class:`~mapless.sim.config.SimConfig` fields, e.g. ``map_yaml``). Returns a
+    summary: out, scenario, policy, outcome, steps, return, frames. This is what
+    ``mapless sim`` runs (and what a demo can call).
+    """
     from mapless.sim.env import make_env
     from mapless.sim.policies import load_policy
     from mapless.sim.render import render_world
 
-    out = Path(args.out)
+    out = Path(out)
     if out.suffix.lower() not in (".gif", ".png"):
-        raise SimError(f"--out must end in .gif or .png, got {str(out)!r}")
+        raise SimError(f"output must end in .gif or .png, got {str(out)!r}")
+    env = make_env(scenario, render_mode="rgb_array", **config)
+    act = load_policy(policy, seed)
+    obs, info = env.reset(seed=seed)
+    frames = [render_world(env.sim, 0, size=size)]
+    total = 0.0
+    for t in range(steps):
+        action = np.asarray(act(obs), dtype=np.float32)
+        obs, reward, terminated, truncated, info = env.step(action)
+        total += reward
+        if (t + 1) % max(frame_stride, 1) == 0 or terminated or truncated:
+            frames.append(render_world(env.sim, 0, size=size))
+        if terminated or truncated:
+            break
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_frames(frames, out)
+    return {
+        "out": str(out),
+        "scenario": scenario,
+        "policy": policy,
+        "outcome": ("running", "goal", "collision", "timeout")[int(info["episode_outcome"])],
+        "steps": int(info["episode_length"]),
+        "return": round(float(total), 3),
+        "frames": len(frames),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
     config: dict[str, Any] = {
         "split": args.split,
         "sensor": args.sensor,
@@ -61,35 +104,17 @@ def run(args: argparse.Namespace) -> int:
         scenario = "map"
     else:
         scenario = args.scenario
-    env = make_env(scenario, render_mode="rgb_array", **config)
-    policy = load_policy(args.policy, args.seed)
-    obs, info = env.reset(seed=args.seed)
-    frames = [render_world(env.sim, 0, size=args.size)]
-    total = 0.0
-    for t in range(args.steps):
-        action = np.asarray(policy(obs), dtype=np.float32)
-        obs, reward, terminated, truncated, info = env.step(action)
-        total += reward
-        if (t + 1) % max(args.frame_stride, 1) == 0 or terminated or truncated:
-            frames.append(render_world(env.sim, 0, size=args.size))
-        if terminated or truncated:
-            break
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_frames(frames, out)
-    outcome = ("running", "goal", "collision", "timeout")[int(info["episode_outcome"])]
-    print(
-        json.dumps(
-            {
-                "out": str(out),
-                "scenario": scenario,
-                "policy": args.policy,
-                "outcome": outcome,
-                "steps": int(info["episode_length"]),
-                "return": round(float(total), 3),
-                "frames": len(frames),
-            }
-        )
+    summary = render_episode(
+        args.out,
+        scenario,
+        args.policy,
+        seed=args.seed,
+        steps=args.steps,
+        size=args.size,
+        frame_stride=args.frame_stride,
+        **config,
     )
+    print(json.dumps(summary))
     return 0
 
 
