@@ -10,7 +10,15 @@ from typing import Any
 import numpy as np
 import pytest
 from conftest import BAGS, require_shared
-from replay_support import simple_bag_messages, typestore, write_ros1_bag, write_ros2_bag
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from replay_support import (
+    laser_scan,
+    simple_bag_messages,
+    typestore,
+    write_ros1_bag,
+    write_ros2_bag,
+)
 
 from mapless.runtime.controller import yaw_from_quaternion
 from mapless.runtime.replay import (
@@ -116,3 +124,54 @@ def test_command_serializers_match_rosbags() -> None:
         msg = store.deserialize_cdr(cdr_string(text), "std_msgs/msg/String")
         assert msg.data == text
         assert cdr_string(text) == bytes(store.serialize_cdr(msg, "std_msgs/msg/String"))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    frame=st.text(max_size=12),
+    beams=st.integers(min_value=0, max_value=40),
+    n_intensities=st.integers(min_value=0, max_value=5),
+    seed=st.integers(min_value=0, max_value=2**31),
+    ros1=st.booleans(),
+)
+def test_fast_scan_reader_matches_rosbags_on_any_scan(
+    frame: str, beams: int, n_intensities: int, seed: int, ros1: bool
+) -> None:
+    """Any LaserScan (frame id of any length and characters, any beam count, NaN/±inf/0
+    readings, intensities or none), serialized by rosbags, reads back the same."""
+    from rosbags.typesys import Stores, get_typestore
+
+    rng = np.random.default_rng(seed)
+    store = typestore()
+    ranges = rng.choice(
+        np.array([0.0, np.nan, np.inf, -np.inf, 0.5, 3.2, 1e-3, 1e30], dtype=np.float32), beams
+    )
+    msg = laser_scan(
+        store,
+        int(rng.integers(0, 2**31 - 1)) * 10**9 + int(rng.integers(0, 10**9)),
+        ranges,
+        angle_min=float(rng.uniform(-4, 4)),
+        angle_increment=float(rng.uniform(-0.1, 0.1)),
+        frame=frame,
+    )
+    msg.intensities = rng.random(n_intensities).astype(np.float32)
+    if ros1:
+        from replay_support import _rebuild
+
+        store1 = get_typestore(Stores.ROS1_NOETIC)
+        raw = bytes(store1.serialize_ros1(_rebuild(msg, store1), LASER_SCAN))
+        ref = store1.deserialize_ros1(raw, LASER_SCAN)
+    else:
+        raw = bytes(store.serialize_cdr(msg, LASER_SCAN))
+        ref = store.deserialize_cdr(raw, LASER_SCAN)
+    fast = decode_scan(raw, ros1)
+    assert fast is not None
+    assert fast.frame_id == ref.header.frame_id
+    assert (fast.angle_min, fast.angle_increment, fast.range_min, fast.range_max) == (
+        ref.angle_min,
+        ref.angle_increment,
+        ref.range_min,
+        ref.range_max,
+    )
+    np.testing.assert_array_equal(fast.ranges, ref.ranges)
+    assert fast.stamp_s == ref.header.stamp.sec + 1e-9 * ref.header.stamp.nanosec
