@@ -147,4 +147,6 @@ def run(args: argparse.Namespace) -> int:
     result = replay_bags(args.bags, args.model, args.out, options, contract)
     for summary in result["bags"]:
         print("\n".join(report_lines(summary)))
+    if len(result["bags"]) > 1:
+        print(f"{len(result['bags'])} reports in {result['out_dir']} (index: index.json)")
     return 0
