@@ -4,7 +4,10 @@ One :class:`Controller` is what the ROS 2 node, bag replay and the latency bench
 so the robot, the offline validation and the benchmark execute the same code. It knows nothing
 about ROS: the node translates messages into calls of :meth:`Controller.set_goal`,
 :meth:`Controller.update_odom`, :meth:`Controller.on_scan` and :meth:`Controller.watchdog`, and
-translates the :class:`StepResult` back into messages.
+translates the :class:`StepResult` back into messages. Bag replay, which knows every scan and
+odometry message in advance, calls :meth:`Controller.on_scan_batch`: the same results as one
+``on_scan`` per scan (tested value for value), computed batch-wise where the steps do not
+depend on each other.
 
 Every result carries a command that is finite and within the robot profile's limits. Whenever
 the controller cannot drive safely it commands zero and says why in ``StepResult.fault``.
