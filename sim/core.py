@@ -97,7 +97,10 @@ def integrate_substeps(pose: F64, v: F64, w: F64, dt: F64) -> F64:
     dth = w * dt[None]
     theta = pose[None, :, 2] + np.concatenate([np.zeros((1, pose.shape[0])), np.cumsum(dth, 0)])
     mid = theta[:-1] + 0.5 * dth
-    chord = v * dt[None] * np.sinc(0.5 * dth / math.pi)
+    half = 0.5 * dth
+    nonzero = half != 0.0
+    safe = np.where(nonzero, half, 1.0)
+    chord = v * dt[None] * np.where(nonzero, np.sin(safe) / safe, 1.0)
     out = np.empty((v.shape[0] + 1, pose.shape[0], 3))
     out[0] = pose
     out[1:, :, 0] = pose[None, :, 0] + np.cumsum(chord * np.cos(mid), 0)
@@ -216,6 +219,7 @@ class BatchSim:
         self.mov_dir = np.ones((n, k))
         self.mov_len = np.ones((n, k))
         self.mov_pos = np.zeros((n, k, 2))
+        self._odom_is_truth = r.slip_max == 0 and r.profile_scale_max == 0
         self._dt_nominal = np.full(n, self.dt)
         self._ones2 = np.ones((n, 2))
         self._zeros2 = np.zeros((n, 2))
@@ -615,11 +619,8 @@ class BatchSim:
             self.act_queue = np.roll(self.act_queue, 1, axis=1)
             self.act_queue[:, 0] = radps
             radps = self.act_queue[all_envs, self.act_delay]
-        target = np.clip(
-            radps * self.true_radius[:, None],
-            -self.true_max_wheel[:, None],
-            self.true_max_wheel[:, None],
-        )
+        limit = self.true_max_wheel[:, None]
+        target = np.minimum(np.maximum(radps * self.true_radius[:, None], -limit), limit)
         dt = self._dt_nominal
         if "jitter" in self.noise:
             dt = dt * (
@@ -645,28 +646,38 @@ class BatchSim:
             t < t_sat, np.sign(delta) * accel * t * t / 2.0, delta * (t - t_sat / 2.0)
         )
         wheel_k = np.diff(area, axis=0) / dts[None, :, None]  # mean rim speed per substep
-        wheel_end = self.wheels + np.clip(
-            target - self.wheels, -(self.true_accel * dt)[:, None], (self.true_accel * dt)[:, None]
-        )
-        turning = wheel_k * noise_f[None]
-        ground = turning * (1.0 - slip)[None]
-        enc = turning * (self.robot.wheel_radius_m / self.true_radius)[None, :, None]
-        # true motion and odometry integrated together: columns [0, n) true, [n, 2n) odom
-        v = np.concatenate(
-            [0.5 * (ground[..., 0] + ground[..., 1]), 0.5 * (enc[..., 0] + enc[..., 1])], axis=1
-        )
-        w = np.concatenate(
-            [
-                (ground[..., 1] - ground[..., 0]) / self.true_sep,
-                (enc[..., 1] - enc[..., 0]) / self.robot.wheel_separation_m,
-            ],
-            axis=1,
-        )
-        both = integrate_substeps(np.concatenate([self.pose, self.odom]), v, w, np.tile(dts, 2))
-        poses = both[:, :n]
-        odoms = both[:, n:]
-        speeds = np.stack([v[:, :n], w[:, :n], v[:, n:], w[:, n:]], axis=1)  # (K, 4, N)
-        sweep = ((np.abs(v[:, :n]) + np.abs(w[:, :n]) * self.body_radius) * dts).sum(axis=0)
+        budget = (self.true_accel * dt)[:, None]
+        wheel_end = self.wheels + np.minimum(np.maximum(target - self.wheels, -budget), budget)
+        turning = wheel_k * noise_f[None] if "wheel_noise" in self.noise else wheel_k
+        if self._odom_is_truth:
+            # no slip, no robot scaling: odometry integrates exactly the true motion
+            v = 0.5 * (turning[..., 0] + turning[..., 1])
+            w = (turning[..., 1] - turning[..., 0]) / self.true_sep
+            poses = integrate_substeps(self.pose, v, w, dts)
+            odoms = poses
+            speeds = np.stack([v, w, v, w], axis=1)  # (K, 4, N)
+            v_true, w_true = v, w
+        else:
+            ground = turning * (1.0 - slip)[None]
+            enc = turning * (self.robot.wheel_radius_m / self.true_radius)[None, :, None]
+            # true motion and odometry integrated together: columns [0, n) true, [n, 2n) odom
+            v = np.concatenate(
+                [0.5 * (ground[..., 0] + ground[..., 1]), 0.5 * (enc[..., 0] + enc[..., 1])],
+                axis=1,
+            )
+            w = np.concatenate(
+                [
+                    (ground[..., 1] - ground[..., 0]) / self.true_sep,
+                    (enc[..., 1] - enc[..., 0]) / self.robot.wheel_separation_m,
+                ],
+                axis=1,
+            )
+            both = integrate_substeps(np.concatenate([self.pose, self.odom]), v, w, np.tile(dts, 2))
+            poses = both[:, :n]
+            odoms = both[:, n:]
+            speeds = np.stack([v[:, :n], w[:, :n], v[:, n:], w[:, n:]], axis=1)  # (K, 4, N)
+            v_true, w_true = v[:, :n], w[:, :n]
+        sweep = ((np.abs(v_true) + np.abs(w_true) * self.body_radius) * dts).sum(axis=0)
         wheels = wheel_end
         self.wheels = wheels
         mov_before = mov_after = None
@@ -805,7 +816,7 @@ def _clearance_many(points: F64, segs: F64, circs: F64) -> F64:
     ax, ay = segs[None, :, :, 0], segs[None, :, :, 1]
     ex, ey = segs[None, :, :, 2] - ax, segs[None, :, :, 3] - ay
     ll = np.maximum(ex * ex + ey * ey, 1e-18)
-    u = np.clip(((px - ax) * ex + (py - ay) * ey) / ll, 0.0, 1.0)
+    u = np.minimum(np.maximum(((px - ax) * ex + (py - ay) * ey) / ll, 0.0), 1.0)
     d = np.hypot(px - ax - u * ex, py - ay - u * ey).min(axis=2, initial=np.inf)
     if circs.shape[1]:
         dc = np.hypot(px - circs[None, :, :, 0], py - circs[None, :, :, 1]) - circs[None, :, :, 2]

@@ -82,7 +82,7 @@ def shaped_reward(x: RewardInputs, weights: ShapedWeights | None = None) -> F64:
     """
     w = weights or SHAPED_WEIGHTS
     progress = (x.prev_distance - x.distance) / x.step_length
-    near = np.clip(1.0 - x.min_range / w.proximity_range_m, 0.0, 1.0)
+    near = np.minimum(np.maximum(1.0 - x.min_range / w.proximity_range_m, 0.0), 1.0)
     r = w.progress * progress - w.time - w.proximity * near
     r = np.where(x.reached, w.goal, r)
     r = np.where(x.collided & ~x.reached, -w.collision, r)
