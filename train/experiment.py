@@ -303,10 +303,10 @@ def verdict(runs: list[RunData]) -> str:
         return ""
     v, r = rows["vanilla"], rows["residual"]
     parts = []
-    for key, name, better_low in (
-        ("episodes_to_80", "episodes to 80%", True),
-        ("test_accuracy", "average test accuracy", False),
-        ("reward_per_episode", "average reward", False),
+    for key, name, better_low, fmt in (
+        ("episodes_to_80", "episodes to 80%", True, lambda d: f"{d:.0f} episodes"),
+        ("test_accuracy", "average test accuracy", False, lambda d: f"{d * 100:.1f} points"),
+        ("reward_per_episode", "average reward", False, lambda d: f"{d:.2f}"),
     ):
         (mv, sv, nv), (mr, sr, nr) = v[key], r[key]
         if nv == 0 or nr == 0:
@@ -316,9 +316,10 @@ def verdict(runs: list[RunData]) -> str:
         overlap = abs(diff) <= (sv + sr)
         better = (diff < 0) == better_low
         parts.append(
-            f"{name}: residual {'better' if better else 'worse'} by {abs(diff):.3g}"
+            f"{name}: residual {'better' if better else 'worse'} by {fmt(abs(diff))}"
             + (
-                " (within one std of the spread: not significant at this seed count)"
+                " (less than the sum of the two standard deviations: not a clear difference "
+                "at this seed count)"
                 if overlap
                 else ""
             )
