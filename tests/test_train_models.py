@@ -66,7 +66,7 @@ def test_normalizer_rejects_nan() -> None:
         norm.update(torch.tensor([[float("nan"), 0.0]]))
 
 
-@pytest.mark.parametrize("arch", ["residual", "vanilla"])
+@pytest.mark.parametrize("arch", ["residual", "vanilla", "plain"])
 def test_actor_critic_shapes_and_no_batchnorm_dropout(arch: str) -> None:
     torch.manual_seed(0)
     model = ActorCritic(ModelConfig(arch=arch))
@@ -116,6 +116,13 @@ def test_vanilla_is_2x64_and_residual_has_skips() -> None:
         for p in blocks[0].fc2.parameters():
             p.zero_()
     torch.testing.assert_close(blocks[0](x), x)  # zeroed branch = identity (skip connection)
+    plain = ActorCritic(arch="plain", width=32, depth=3)
+    plain_blocks = [m for m in plain.actor.modules() if type(m).__name__ == "ResidualBlock"]
+    assert [p.shape for p in plain.parameters()] == [p.shape for p in residual.parameters()]
+    with torch.no_grad():
+        for p in plain_blocks[0].fc2.parameters():
+            p.zero_()
+    torch.testing.assert_close(plain_blocks[0](x), torch.zeros_like(x))  # no skip
 
 
 def test_policy_module_is_clamped_mean_with_normalizer() -> None:

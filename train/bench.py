@@ -20,7 +20,7 @@ from typing import Any
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="paper", help="scenario (default paper)")
-    parser.add_argument("--arch", default="residual", choices=("residual", "vanilla"))
+    parser.add_argument("--arch", default="residual", choices=("residual", "vanilla", "plain"))
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument(
         "--updates", type=int, default=20, help="PPO updates for the throughput run (default 20)"

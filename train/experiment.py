@@ -33,7 +33,8 @@ from mapless.train.errors import TrainError
 
 log = logging.getLogger(__name__)
 
-ARCHS = ("vanilla", "residual")
+ARCHS = ("vanilla", "residual", "plain")
+PAPER_ARCHS = ("vanilla", "residual")
 #: The paper's Table 1 (Slavova & Hristov 2025): episodes to 80%, steps/episode, test acc, reward.
 PAPER_TABLE = {
     "vanilla": (795, 156, 0.125, 55.3),
@@ -155,7 +156,7 @@ def plot_curves(runs: list[RunData], out_dir: Path) -> tuple[Path, Path]:
     import matplotlib.pyplot as plt
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    colors = {"vanilla": "tab:orange", "residual": "tab:blue"}
+    colors = {"vanilla": "tab:orange", "residual": "tab:blue", "plain": "tab:gray"}
     paths = (out_dir / "fig5_reward.png", out_dir / "fig6_accuracy.png")
     for which, path in zip(("reward", "accuracy"), paths, strict=True):
         fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
@@ -247,10 +248,11 @@ def results_section(
             f"| {_fmt(r['test_accuracy'], pct=True)} | {_fmt(r['reward_per_episode'])} "
             f"| {_fmt(r['time_to_80_s'])} | {_fmt(r['steps_to_80'], digits=0)} |"
         )
-        p = PAPER_TABLE[arch]
-        lines.append(
-            f"| {arch} (paper) | {p[0]} | {p[1]} | {p[2] * 100:.1f}% | {p[3]} | ~7200 | — |"
-        )
+        if arch in PAPER_TABLE:
+            p = PAPER_TABLE[arch]
+            lines.append(
+                f"| {arch} (paper) | {p[0]} | {p[1]} | {p[2] * 100:.1f}% | {p[3]} | ~7200 | — |"
+            )
     lines += [
         "",
         "Column definitions (ours; the paper does not define them precisely): *episodes to "
@@ -381,7 +383,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("name", choices=("paper",), help="which experiment (paper)")
     parser.add_argument("--scenario", default="paper")
     parser.add_argument("--seeds", type=int, default=5, help="seeds per arch (default 5)")
-    parser.add_argument("--archs", nargs="+", default=list(ARCHS), choices=ARCHS)
+    parser.add_argument(
+        "--archs",
+        nargs="+",
+        default=list(PAPER_ARCHS),
+        choices=ARCHS,
+        help="architectures (default: vanilla residual; 'plain' adds the no-skip ablation)",
+    )
     parser.add_argument("--total-steps", type=int, default=1_000_000, help="per run")
     parser.add_argument("--time-budget", type=float, default=300.0, help="per run, seconds")
     parser.add_argument("--eval-every", type=int, default=5, help="updates per test trial")

@@ -11,6 +11,9 @@ Design (see ``docs/training.md``):
   residual blocks ``x + Linear(act(Linear(act(x))))`` → ``act`` → linear head. Defaults:
   width 64, depth 2, ReLU.
 * ``vanilla`` (the paper's baseline): two fully connected tanh layers of 64 units → head.
+* ``plain`` (an ablation, not in the paper): the residual network with the skip connections
+  removed — same layers, widths, activation and initialization — to separate the effect of
+  the skips from that of the extra depth.
 * **Gaussian policy** with a state-independent, learned log-std. Actions are **clipped** to
   [−1, 1] (not tanh-squashed): PPO's log-probabilities are those of the unclipped Gaussian sample
   and the environment receives ``clamp(sample, -1, 1)``. The deterministic deployment action is
@@ -34,7 +37,7 @@ from torch.distributions import Normal
 from mapless.runtime.contract import ACTION_DIM, STATE_DIM
 from mapless.train.errors import TrainError
 
-ARCHS = ("residual", "vanilla")
+ARCHS = ("residual", "vanilla", "plain")
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
@@ -44,7 +47,8 @@ class ModelConfig:
     """Architecture of the actor-critic.
 
     Attributes:
-        arch: ``residual`` (the paper's) or ``vanilla`` (2×64 tanh MLP, the paper's baseline).
+        arch: ``residual`` (the paper's), ``vanilla`` (2×64 tanh MLP, the paper's baseline) or
+            ``plain`` (the residual network without its skip connections; an ablation).
         width: hidden units per layer of the residual network (vanilla is always 64).
         depth: number of residual blocks (each block is two linear layers and a skip).
         activation: ``relu``, ``tanh`` or ``elu`` for the residual network (vanilla uses tanh).
@@ -160,10 +164,12 @@ def _layer(in_dim: int, out_dim: int, gain: float) -> nn.Linear:
 
 
 class ResidualBlock(nn.Module):
-    """Pre-activation residual block: ``x + fc2(act(fc1(act(x))))``."""
+    """Pre-activation residual block: ``x + fc2(act(fc1(act(x))))`` (``skip=False``: without
+    the ``x +``, for the ``plain`` ablation)."""
 
-    def __init__(self, width: int, activation: type[nn.Module]) -> None:
+    def __init__(self, width: int, activation: type[nn.Module], skip: bool = True) -> None:
         super().__init__()
+        self.skip = skip
         self.act1 = activation()
         self.fc1 = _layer(width, width, math.sqrt(2))
         self.act2 = activation()
@@ -171,7 +177,8 @@ class ResidualBlock(nn.Module):
         self.fc2 = _layer(width, width, 0.1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x + self.fc2(self.act2(self.fc1(self.act1(x))))
+        y = self.fc2(self.act2(self.fc1(self.act1(x))))
+        return x + y if self.skip else y
 
 
 def build_network(config: ModelConfig, out_dim: int, head_gain: float) -> nn.Sequential:
@@ -186,7 +193,8 @@ def build_network(config: ModelConfig, out_dim: int, head_gain: float) -> nn.Seq
         )
     act = ACTIVATIONS[config.activation]
     layers: list[nn.Module] = [_layer(config.obs_dim, config.width, math.sqrt(2))]
-    layers += [ResidualBlock(config.width, act) for _ in range(config.depth)]
+    skip = config.arch == "residual"
+    layers += [ResidualBlock(config.width, act, skip) for _ in range(config.depth)]
     layers += [act(), _layer(config.width, out_dim, head_gain)]
     return nn.Sequential(*layers)
 
