@@ -194,8 +194,13 @@ class StartGoalSampler:
             sr, sc = int((start[1] - oy) // res), int((start[0] - ox) // res)
             gr, gc = int((goal[1] - oy) // res), int((goal[0] - ox) // res)
             if 0 <= sr < h and 0 <= sc < w and 0 <= gr < h and 0 <= gc < w:
-                # cell centres are within res/√2 of the true start and goal
-                if self._field((sr, sc))[gr, gc] * res + math.sqrt(2.0) * res <= budget:
+                # start → its cell centre → grid path → goal cell centre → goal; the first
+                # and last legs stay inside clear coarse cells
+                off_s = math.hypot(
+                    start[0] - ox - (sc + 0.5) * res, start[1] - oy - (sr + 0.5) * res
+                )
+                off_g = math.hypot(goal[0] - ox - (gc + 0.5) * res, goal[1] - oy - (gr + 0.5) * res)
+                if self._field((sr, sc))[gr, gc] * res + off_s + off_g <= budget:
                     return True
         # fast sufficient test: one intermediate waypoint with both legs in line of sight
         via = self.centers[
