@@ -29,6 +29,9 @@ class SimConfig:
         scenario: "paper", "easy", "procedural" or "map".
         split: procedural layouts: "train" draws from TRAIN_SEEDS, "test" from TEST_SEEDS.
         layout_seed: procedural: use this one layout for every episode.
+        episodes_per_layout: procedural: each env keeps its layout for this many consecutive
+            episodes (new start and goal each time) before drawing a new one. 1 (default):
+            a new layout every episode; 4 makes procedural resets about 4× cheaper.
         map_yaml: scenario "map": path of a map_server YAML.
         fixed_start_goal: paper: always the same start and goal (PAPER_FIXED_*).
         start: fix the start pose (x, y, yaw) for every episode (checked for clearance).
@@ -51,6 +54,7 @@ class SimConfig:
     scenario: str = "paper"
     split: str = "train"
     layout_seed: int | None = None
+    episodes_per_layout: int = 1
     map_yaml: str | None = None
     fixed_start_goal: bool = False
     start: tuple[float, float, float] | None = None
@@ -78,6 +82,8 @@ class SimConfig:
             raise SimError(f"unknown reward {self.reward!r}; available: {sorted(REWARDS)}")
         if self.split not in ("train", "test"):
             raise SimError(f"split must be 'train' or 'test', got {self.split!r}")
+        if self.episodes_per_layout < 1:
+            raise SimError(f"episodes_per_layout must be >= 1, got {self.episodes_per_layout}")
         if self.substeps < 1:
             raise SimError(f"substeps must be >= 1, got {self.substeps}")
         defaults = SCENARIO_DEFAULTS[self.scenario]

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -220,6 +221,7 @@ class BatchSim:
         self.mov_len = np.ones((n, k))
         self.mov_pos = np.zeros((n, k, 2))
         self._odom_is_truth = r.slip_max == 0 and r.profile_scale_max == 0
+        self.layout_uses = np.zeros(n, dtype=np.int64)
         self._dt_nominal = np.full(n, self.dt)
         self._ones2 = np.ones((n, 2))
         self._zeros2 = np.zeros((n, 2))
@@ -258,17 +260,22 @@ class BatchSim:
             return map_scenario_layout(str(c.map_yaml))
         raise SimError(f"unknown scenario {c.scenario!r}")
 
-    _samplers: dict[tuple[int, float, GoalSpec], StartGoalSampler] = {}  # noqa: RUF012
+    #: Start/goal samplers by (layout, robot radius, goal spec), least recently used first.
+    _samplers: OrderedDict[tuple[int, float, GoalSpec], StartGoalSampler] = OrderedDict()  # noqa: RUF012
+    #: At most this many samplers are kept (each holds grids of its layout: ~0.3 MB).
+    MAX_SAMPLERS = 256
 
     def _sampler(self, layout: Layout) -> StartGoalSampler:
         key = (id(layout), round(self.max_clearance_radius, 4), self.goals)
         s = BatchSim._samplers.get(key)
         if s is None or s.layout is not layout:
-            if len(BatchSim._samplers) > 4096:
-                BatchSim._samplers.clear()
             cache = self.config.scenario in ("paper", "easy")
             s = StartGoalSampler(layout, self.max_clearance_radius, self.goals, cache_fields=cache)
             BatchSim._samplers[key] = s
+            while len(BatchSim._samplers) > self.MAX_SAMPLERS:
+                BatchSim._samplers.popitem(last=False)
+        else:
+            BatchSim._samplers.move_to_end(key)
         return s
 
     def reset_env(self, i: int) -> None:
@@ -281,7 +288,17 @@ class BatchSim:
         seeds = rng.integers(0, 2**63 - 1, size=16)
         c = self.config
         r = self.rand
-        layout = self._layout(int(seeds[_S_LAYOUT]))
+        previous = self.worlds[i]
+        if (
+            previous is not None
+            and c.scenario == "procedural"
+            and self.layout_uses[i] < c.episodes_per_layout
+        ):
+            layout = previous.layout  # keep the layout for a few episodes (option)
+            self.layout_uses[i] += 1
+        else:
+            layout = self._layout(int(seeds[_S_LAYOUT]))
+            self.layout_uses[i] = 1
         sampler = self._sampler(layout)
         # per-episode randomization: one draw per option, always all of them, so turning
         # one option on never changes another's value

@@ -28,22 +28,29 @@ def box(cx: float, cy: float, w: float, h: float, yaw: float = 0.0) -> F64:
     return np.asarray(pts @ rot.T + np.array([cx, cy]), dtype=np.float64)
 
 
+def _next(q: F64) -> F64:
+    """Vertices shifted by one: q[i + 1] (cyclic)."""
+    return np.concatenate((q[1:], q[:1]))
+
+
 def ccw(poly: F64) -> F64:
     """The polygon with counter-clockwise vertex order."""
-    x, y = poly[:, 0], poly[:, 1]
-    area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
-    return poly if area > 0 else poly[::-1].copy()
+    q = np.asarray(poly, dtype=np.float64)
+    n = _next(q)
+    area2 = float(np.sum(q[:, 0] * n[:, 1] - n[:, 0] * q[:, 1]))
+    return q if area2 > 0 else q[::-1].copy()
+
+
+def _edges_of(q: F64) -> F64:
+    """Edges (ax, ay, bx, by) of an already counter-clockwise polygon."""
+    return np.concatenate([q, _next(q)], axis=1)
 
 
 def polygon_edges(polys: list[F64]) -> F64:
     """One-sided edges (ax, ay, bx, by) of CCW polygons: the outside is on each edge's right."""
     if not polys:
         return np.zeros((0, 4))
-    out = []
-    for p in polys:
-        q = ccw(np.asarray(p, dtype=np.float64))
-        out.append(np.concatenate([q, np.roll(q, -1, axis=0)], axis=1))
-    return np.concatenate(out, axis=0)
+    return np.concatenate([_edges_of(ccw(p)) for p in polys], axis=0)
 
 
 def point_segment_distance(points: F64, edges: F64) -> F64:
@@ -53,22 +60,26 @@ def point_segment_distance(points: F64, edges: F64) -> F64:
     ax, ay = edges[None, :, 0], edges[None, :, 1]
     ex, ey = edges[None, :, 2] - ax, edges[None, :, 3] - ay
     ll = np.maximum(ex * ex + ey * ey, 1e-18)
-    u = np.clip(((px - ax) * ex + (py - ay) * ey) / ll, 0.0, 1.0)
+    u = np.minimum(np.maximum(((px - ax) * ex + (py - ay) * ey) / ll, 0.0), 1.0)
     return np.asarray(np.hypot(px - ax - u * ex, py - ay - u * ey), dtype=np.float64)
 
 
 def points_in_polygons(points: F64, polys: list[F64]) -> Bool:
     """(P,) True where a point lies inside any of the convex polygons."""
-    inside = np.zeros(points.shape[0], dtype=bool)
-    for p in polys:
-        q = ccw(np.asarray(p, dtype=np.float64))
-        a = q
-        b = np.roll(q, -1, axis=0)
-        ex = (b[:, 0] - a[:, 0])[None, :]
-        ey = (b[:, 1] - a[:, 1])[None, :]
-        cross = ex * (points[:, 1:2] - a[None, :, 1]) - ey * (points[:, 0:1] - a[None, :, 0])
-        inside |= np.all(cross >= 0.0, axis=1)
-    return inside
+    if not polys or points.shape[0] == 0:
+        return np.zeros(points.shape[0], dtype=bool)
+    edges = [_edges_of(ccw(p)) for p in polys]
+    return _inside_edges(points, np.concatenate(edges), [e.shape[0] for e in edges])
+
+
+def _inside_edges(points: F64, edges: F64, sizes: list[int]) -> Bool:
+    """Points inside any convex polygon given by its CCW edges (consecutive groups of sizes)."""
+    ax, ay = edges[None, :, 0], edges[None, :, 1]
+    ex, ey = edges[None, :, 2] - ax, edges[None, :, 3] - ay
+    cross = ex * (points[:, 1:2] - ay) - ey * (points[:, 0:1] - ax)
+    starts = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64)
+    worst = np.minimum.reduceat(cross, starts, axis=1)  # (P, polygons)
+    return np.asarray((worst >= 0.0).any(axis=1), dtype=bool)
 
 
 @dataclass
@@ -85,7 +96,9 @@ class Layout:
         edges_are_collision: True for maps: pymunk collides with the edges (as thin
             segments) instead of polygons.
         free: traversability grid (rows = y, from ``grid_origin`` upward), True where a
-            cell is known free space (before inflating by the robot).
+            cell is known free space before inflating by the robot (maps); for polygon
+            worlds it only marks the area inside ``bounds``, the obstacles being applied
+            exactly by :meth:`clear`.
         grid_origin: world (x, y) of cell (0, 0)'s lower-left corner.
         grid_res: cell size in metres.
     """
@@ -163,8 +176,9 @@ class Layout:
         gx, gy = np.meshgrid(xs, ys)
         pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
         if poly is not None:
-            near = point_segment_distance(pts, polygon_edges([poly])).min(axis=1) < radius
-            near |= points_in_polygons(pts, [poly])
+            edges = _edges_of(poly)  # layout polygons are stored counter-clockwise
+            near = point_segment_distance(pts, edges).min(axis=1) < radius
+            near |= _inside_edges(pts, edges, [edges.shape[0]])
         else:
             assert circle is not None
             near = np.hypot(pts[:, 0] - circle[0], pts[:, 1] - circle[1]) < circle[2] + radius
@@ -237,12 +251,8 @@ def polygon_layout(
         grid_origin=(xmin, ymin),
         grid_res=grid_res,
     )
-    # free = cell centre not inside any obstacle
-    free = layout.free
-    for poly in polys:
-        layout._stamp(free, poly, None, 1e-12)
-    for c in circ:
-        layout._stamp(free, None, c, 1e-12)
+    # ``free`` stays "inside the bounds": clear() removes every obstacle (and its inflation)
+    # exactly from the geometry, so stamping the obstacles' interiors here too would be wasted
     return layout
 
 

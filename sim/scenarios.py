@@ -91,7 +91,7 @@ def _wall_with_doors(
     return pieces, centers
 
 
-@functools.lru_cache(maxsize=2048)
+@functools.lru_cache(maxsize=512)
 def procedural_layout(seed: int) -> Layout:
     """Rooms, doors, an optional corridor and clutter, generated from ``seed`` (cached)."""
     rng = np.random.default_rng([0x6D61706C, int(seed)])

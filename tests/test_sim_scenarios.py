@@ -151,3 +151,17 @@ def test_each_shared_map_loads_and_yields_valid_episodes(name: str) -> None:
         assert np.isfinite(obs).all()
         if term or trunc:
             break
+
+
+def test_episodes_per_layout_keeps_the_layout_for_that_many_episodes() -> None:
+    env = make_env("procedural", episodes_per_layout=3)
+    env.reset(seed=5)
+    names = [env.sim.worlds[0].layout.name]
+    starts = [env.sim.pose[0].copy()]
+    for _ in range(5):
+        env.reset()
+        names.append(env.sim.worlds[0].layout.name)
+        starts.append(env.sim.pose[0].copy())
+    assert names[0] == names[1] == names[2] != names[3]
+    assert names[3] == names[4] == names[5]
+    assert not np.array_equal(starts[0], starts[1])  # new start and goal each episode
