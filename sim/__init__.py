@@ -7,12 +7,13 @@ API (stable; see docs/sim.md for the model and every option):
   -> NavVecEnv`` (gymnasium.vector.VectorEnv, natively batched: N worlds in one numpy call;
   ``num_workers=2`` steps half of them in a worker process, identical results; ``close()``).
 * Training tip: ``sensor="lds01_frontal"`` gives the same sectors as the full 360-beam LDS-01
-  (the contract only uses the frontal 180°) at about twice the raycasting speed.
-* ``config`` = fields of :class:`SimConfig`: ``split="train"|"test"`` and ``layout_seed``
-  (procedural), ``map_yaml=PATH`` (scenario "map"), ``fixed_start_goal``, ``start``,
-  ``goal``, ``robot``, ``sensor`` ("lds01" 360 beams, "lds01_frontal" its 181 frontal
-  beams = same sectors, faster; "generic_180"; or a dict), ``reward`` ("shaped" default,
-  "paper"), ``max_steps``, ``goal_tolerance_m`` (0.2), ``min/max_goal_distance_m``,
+  (the contract only uses the frontal 180°) with half the raycasting work.
+* ``config`` = fields of :class:`SimConfig`: ``split="train"|"test"``, ``layout_seed`` and
+  ``episodes_per_layout`` (procedural), ``map_yaml=PATH`` (scenario "map"),
+  ``fixed_start_goal``, ``start``, ``goal``, ``robot``, ``sensor`` ("lds01" 360 beams,
+  "lds01_frontal" its 181 frontal beams = same sectors, faster; "generic_180"; or a dict),
+  ``reward`` ("shaped" default, "paper", "shaped_dense" = the first shaped weights),
+  ``max_steps``, ``goal_tolerance_m`` (0.2), ``min/max_goal_distance_m``,
   ``max_path_ratio`` (1.5), ``randomization`` ("off", "training", dict of
   :class:`Randomization` fields), ``moving_obstacles``.
 * Scenarios: "paper", "easy" (learnability tests), "procedural" (:data:`TRAIN_SEEDS` /
