@@ -227,39 +227,37 @@ def cast_rays_padded(
     if segments.shape[1]:
         ax0 = segments[..., 0] - ox
         ay0 = segments[..., 1] - oy
-        bx0 = segments[..., 2] - ox
-        by0 = segments[..., 3] - oy
-        ax = cb * ax0 + sb * ay0
-        ay = cb * ay0 - sb * ax0
-        bx = cb * bx0 + sb * by0
-        by = cb * by0 - sb * bx0
-        ex = bx - ax
-        ey = by - ay
-        num = ax * ey - ay * ex
+        ex0 = segments[..., 2] - segments[..., 0]
+        ey0 = segments[..., 3] - segments[..., 1]
+        # cross(A, e) is rotation invariant: the front test needs no rotation
+        num = ax0 * ey0 - ay0 * ex0
         front = np.flatnonzero(num < 0.0)
         if front.size:
-            ax, ay, bx, by = (
-                ax.ravel()[front],
-                ay.ravel()[front],
-                bx.ravel()[front],
-                by.ravel()[front],
-            )
+            ax0, ay0, ex0, ey0 = (v.ravel()[front] for v in (ax0, ay0, ex0, ey0))
+            envs = front // segments.shape[1]
+            c = cb[envs, 0]
+            sn = sb[envs, 0]
+            ax = c * ax0 + sn * ay0  # into the frame of beam 0
+            ay = c * ay0 - sn * ax0
+            ex = c * ex0 + sn * ey0
+            ey = c * ey0 - sn * ex0
             th_a = np.arctan2(ay, ax)
-            th_b = np.arctan2(by, bx)
+            th_b = np.arctan2(ay + ey, ax + ex)
             r_lo = np.mod(th_b, TWO_PI)
             width = np.mod(th_a - th_b, TWO_PI)
             lo, hi, wrap = _intervals(r_lo, width, angle_increment)
             prim, beam = _pairs(lo, hi, n_beams)
             if wrap.size:
                 prim = np.concatenate((np.arange(front.size), wrap))[prim]
-            ex32 = ex.ravel()[front].astype(np.float32)
-            ey32 = ey.ravel()[front].astype(np.float32)
+            ex32 = ex.astype(np.float32)
+            ey32 = ey.astype(np.float32)
             num32 = num.ravel()[front].astype(np.float32)
-            base = env_base[front // segments.shape[1]]
+            base = env_base[envs]
             with np.errstate(divide="ignore", invalid="ignore"):
                 t = num32[prim] / (ck[beam] * ey32[prim] - sk[beam] * ex32[prim])
-            t[~(t >= 0.0)] = np.inf
-            np.minimum.at(out, base[prim] + beam, t)
+            # num < 0 and, for beams inside the segment's angular span, the denominator < 0:
+            # |t| only differs from t at grazing round-off, where it is huge (harmless)
+            np.minimum.at(out, base[prim] + beam, np.abs(t))
     if circles.shape[1]:
         x0 = circles[..., 0] - ox
         y0 = circles[..., 1] - oy
@@ -292,6 +290,6 @@ def cast_rays_padded(
             proj = cbm * pcx + sbm * pcy
             perp = cbm * pcy - sbm * pcx
             t = proj - np.sqrt(np.maximum(r * r - perp * perp, np.float32(0.0)))
-            t[~(t >= 0.0)] = np.inf
-            np.minimum.at(out, env_base[envs][prim] + beam, t)
+            # t >= 0 for a sensor outside the circle; round-off can make it -0.000001
+            np.minimum.at(out, env_base[envs][prim] + beam, np.maximum(t, np.float32(0.0)))
     return out.reshape(n, n_beams)
