@@ -201,6 +201,13 @@ def run_benchmark(
     results["batched_lds01_360_heuristic"] = _measure_batched(
         scenario, "lds01", num_envs, seconds, policy="heuristic"
     )
+    if workers:  # full runs only: how throughput scales with the batch size
+        results["batched_training_heuristic_by_num_envs"] = {
+            str(n): _measure_batched(
+                scenario, num_envs=n, seconds=seconds, policy="heuristic", **training
+            )["env_steps_per_s"]
+            for n in (64, 1024)
+        }
     results["machine"]["loadavg_1min_at_end"] = round(os.getloadavg()[0], 2)
     results["targets_env_steps_per_s"] = {"batched_training": 50_000, "single_360_beams": 5_000}
     return results
