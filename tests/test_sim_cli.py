@@ -92,3 +92,18 @@ def test_rollout_records_laserscan_shaped_steps() -> None:
     np.testing.assert_allclose(sectors / 3.5, r["state"][:9], atol=1e-6)
     assert abs(r["twist"][0]) <= 0.22 + 1e-9
     assert r["cmd"]["linear_x"] == pytest.approx(0.5 * sum(r["cmd"]["wheel_mps"]))
+
+
+@pytest.mark.parametrize("name", ["policy.onnx", "policy.pt"])
+def test_sim_cli_runs_the_shipped_trained_policy(
+    name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = Path(__file__).resolve().parent.parent / "train" / "pretrained" / name
+    if not path.exists():
+        pytest.skip(f"{path} is not shipped")
+    out = tmp_path / "run.png"
+    assert main(["sim", "--scenario", "easy", "--policy", str(path), "--seed", "1",
+                 "--steps", "100", "--out", str(out)]) == 0  # fmt: skip
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["outcome"] == "goal"  # the trained policy solves an easy episode
+    assert out.exists()
