@@ -299,26 +299,40 @@ def update_results_md(path: Path, section: str) -> None:
 
 
 def verdict(runs: list[RunData]) -> str:
-    """One honest sentence comparing the two architectures."""
+    """Honest sentences comparing residual with vanilla (and with plain, when it ran)."""
     rows = table_rows(runs)
-    if "vanilla" not in rows or "residual" not in rows:
-        return ""
-    v, r = rows["vanilla"], rows["residual"]
+    sentences = []
+    for other, label in (("vanilla", "Outcome"), ("plain", "Ablation (skip connections)")):
+        if other in rows and "residual" in rows:
+            sentences.append(f"{label}: " + _compare(rows[other], rows["residual"], other) + ".")
+    if "plain" in rows and "residual" in rows:
+        sentences.append(
+            "The plain network has the residual network's layers without the skips, so the "
+            "residual-vs-plain difference is the effect of the skip connections alone, and "
+            "plain-vs-vanilla that of depth, width and ReLU."
+        )
+    return "\n\n".join(sentences)
+
+
+def _compare(
+    base: dict[str, tuple[float, float, int]], res: dict[str, tuple[float, float, int]], name: str
+) -> str:
     parts = []
-    for key, name, better_low, fmt in (
+    for key, what, better_low, fmt in (
         ("episodes_to_80", "episodes to 80%", True, lambda d: f"{d:.0f} episodes"),
         ("test_accuracy", "average test accuracy", False, lambda d: f"{d * 100:.1f} points"),
         ("reward_per_episode", "average reward", False, lambda d: f"{d:.2f}"),
     ):
-        (mv, sv, nv), (mr, sr, nr) = v[key], r[key]
-        if nv == 0 or nr == 0:
-            parts.append(f"{name}: not comparable (a side never reached it)")
+        (mb, sb, nb), (mr, sr, nr) = base[key], res[key]
+        if nb == 0 or nr == 0:
+            parts.append(f"{what}: not comparable (a side never reached it)")
             continue
-        diff = mr - mv
-        overlap = abs(diff) <= (sv + sr)
+        diff = mr - mb
+        overlap = abs(diff) <= (sb + sr)
         better = (diff < 0) == better_low
         parts.append(
-            f"{name}: residual {'better' if better else 'worse'} by {fmt(abs(diff))}"
+            f"{what}: residual {'better' if better else 'worse'} than {name} by "
+            f"{fmt(abs(diff))}"
             + (
                 " (less than the sum of the two standard deviations: not a clear difference "
                 "at this seed count)"
@@ -326,7 +340,7 @@ def verdict(runs: list[RunData]) -> str:
                 else ""
             )
         )
-    return "Outcome: " + "; ".join(parts) + "."
+    return "; ".join(parts)
 
 
 # --------------------------------------------------------------------------- running
@@ -440,7 +454,8 @@ def run(args: argparse.Namespace) -> int:
                 ("eval_every", args.eval_every),
             )
         )
-        + ("" if not args.stop_at_target else " --stop-at-target"),
+        + ("" if not args.stop_at_target else " --stop-at-target")
+        + ("" if list(args.archs) == list(PAPER_ARCHS) else " --archs " + " ".join(args.archs)),
         "scenario": args.scenario,
         "seeds": args.seeds,
         "budget": f"{args.total_steps} env steps or {args.time_budget:.0f} s",
