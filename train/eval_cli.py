@@ -65,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
             env = make_vec_env(
                 "map", min(args.batch, args.episodes), seed, map_yaml=args.map, reward=args.reward
             )
-            name = Path(args.map).stem
+            map_path = Path(args.map)
+            name = map_path.stem if map_path.stem != "map" else map_path.parent.name
         else:
             name = args.scenario
             kwargs = {} if name == "toy" else {"reward": args.reward, **heldout_env_kwargs(name)}
