@@ -33,8 +33,11 @@ import pymunk
 from mapless.runtime.contract import (
     Contract,
     actions_to_commands,
+    build_state,
     build_states,
     compute_sectors_batch,
+    sector_layout,
+    sectors_from_ranges,
 )
 from mapless.runtime.profiles import RobotProfile, load_profile
 from mapless.sim.config import SimConfig
@@ -232,6 +235,15 @@ class BatchSim:
         self.has_big_layout = False
         self.max_clearance_radius = circumscribed_radius(
             self.robot.scaled(1.0 + r.profile_scale_max)
+        )
+        self._all_envs = np.arange(n)
+        self._all_envs.setflags(write=False)
+        s = self.sensor
+        self._sector_layout = sector_layout(
+            float(s.angle_min_rad),
+            float(s.angle_increment_rad),
+            int(s.n_beams),
+            float(self.spec.mount_yaw_rad),
         )
 
     # ------------------------------------------------------------------ seeding / reset
@@ -587,6 +599,18 @@ class BatchSim:
             observed = fresh
         self.ranges[envs] = observed
         s = self.sensor
+        if envs.size == 1:
+            # one scan: the contract's per-scan path (what compute_sectors runs; it equals
+            # the batch row exactly, tests/test_contract_properties.py)
+            one = sectors_from_ranges(
+                observed[0],
+                self._sector_layout,
+                s.range_min_m,
+                s.range_max_m,
+                self.spec.max_range_m,
+            )
+            self.sectors[envs] = one.distances
+            return
         sec = compute_sectors_batch(
             observed,
             s.angle_min_rad,
@@ -600,7 +624,14 @@ class BatchSim:
     def observations(self, envs: I64 | None = None) -> npt.NDArray[np.float32]:
         """The contract state (N, 14) from the latest sectors, odometry, goal, action."""
         if envs is None:
-            envs = np.arange(self.n)
+            envs = self._all_envs
+        if envs.size == 1:
+            # the contract's per-scan build_state (equals the build_states row exactly)
+            i = int(envs[0])
+            state = build_state(
+                self.sectors[i], self.odom[i], self.goal[i], self.prev_action[i], self.contract
+            )
+            return state[None]
         return build_states(
             self.sectors[envs],
             self.odom[envs],
@@ -629,9 +660,16 @@ class BatchSim:
         """
         a = np.asarray(actions, dtype=np.float64).reshape(self.n, 2)
         n = self.n
-        all_envs = np.arange(n)
-        cmd = actions_to_commands(a, self.robot)
-        radps = cmd.wheel_radps
+        all_envs = self._all_envs
+        if n == 1:
+            # the contract's one-action path (equals the batch row exactly)
+            one = actions_to_commands(a[0], self.robot)
+            cmd_action = one.action[None]
+            radps = one.wheel_radps[None]
+        else:
+            cmd = actions_to_commands(a, self.robot)
+            cmd_action = cmd.action
+            radps = cmd.wheel_radps
         if self.act_queue.shape[1] > 1:
             self.act_queue = np.roll(self.act_queue, 1, axis=1)
             self.act_queue[:, 0] = radps
@@ -730,7 +768,7 @@ class BatchSim:
                 self.wheels[i] = 0.0
         self.pose = final_pose
         self.odom = final_odom
-        self.prev_action = cmd.action.copy()
+        self.prev_action = cmd_action.copy()
         self.steps += 1
         self._maybe_recrop()
         if self.record_trajectories:
