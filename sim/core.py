@@ -237,6 +237,19 @@ class BatchSim:
             self.robot.scaled(1.0 + r.profile_scale_max)
         )
         self._all_envs = np.arange(n)
+        self._dts_nominal = self._dt_nominal / config.substeps
+        self._t_nominal = (
+            np.arange(config.substeps + 1, dtype=np.float64)[:, None] * self._dts_nominal[None, :]
+        )[..., None]
+        # broad-phase clearance bounds (see _broad_phase)
+        self._anchor_xy = np.zeros((n, 2))
+        self._anchor_clear = np.full(n, -math.inf)
+        self._sensor_noise = bool(
+            r.max_range_clip_min_m > 0
+            or r.range_bias_max_m > 0
+            or "range_noise" in self.noise
+            or "dropout" in self.noise
+        )
         self._all_envs.setflags(write=False)
         s = self.sensor
         self._sector_layout = sector_layout(
@@ -519,6 +532,7 @@ class BatchSim:
             self.n_static_circles = nc
         self.seg_pad[i] = FAR
         self.seg_pad[i, :ne] = w.edges
+        self._anchor_clear[i] = -math.inf  # the geometry changed: no clearance bound
         self.circ_pad[i, : self.n_static_circles] = (FAR, FAR, 0.0)
         self.circ_pad[i, :nc] = w.layout.circles
 
@@ -556,16 +570,17 @@ class BatchSim:
         segs = self.seg_pad if full else self.seg_pad[envs]
         circs = self.circ_pad if full else self.circ_pad[envs]
         s = self.sensor
-        pose = self.pose[envs]
-        c, sn = np.cos(pose[:, 2]), np.sin(pose[:, 2])
-        origins = np.stack(
-            [
-                pose[:, 0] + c * s.mount_x_m - sn * s.mount_y_m,
-                pose[:, 1] + sn * s.mount_x_m + c * s.mount_y_m,
-            ],
-            axis=1,
-        )
-        base = pose[:, 2] + s.mount_yaw_rad + self.mount_error[envs] + s.angle_min_rad
+        pose = self.pose if full else self.pose[envs]
+        yaw = pose[:, 2]
+        c, sn = np.cos(yaw), np.sin(yaw)
+        # x + c·mx − sn·my, y + sn·mx + c·my, evaluated in this order (as one expression)
+        origins = np.empty((envs.size, 2))
+        np.add(pose[:, 0], c * s.mount_x_m, out=origins[:, 0])
+        origins[:, 0] -= sn * s.mount_y_m
+        np.add(pose[:, 1], sn * s.mount_x_m, out=origins[:, 1])
+        origins[:, 1] += c * s.mount_y_m
+        mount_error = self.mount_error if full else self.mount_error[envs]
+        base = yaw + s.mount_yaw_rad + mount_error + s.angle_min_rad
         ranges = cast_rays_padded(origins, base, s.n_beams, s.angle_increment_rad, segs, circs)
         return self._sensor_model(ranges, envs)
 
@@ -573,6 +588,10 @@ class BatchSim:
         r = self.rand
         s = self.sensor
         out = ranges
+        if not self._sensor_noise:
+            # raycast ranges are >= 0 (np.maximum(out, 0) would return them unchanged)
+            np.copyto(out, np.float32(np.inf), where=out > np.float32(s.range_max_m))
+            return out
         if r.max_range_clip_min_m > 0:
             out = np.where(out > self.range_clip[envs, None].astype(np.float32), np.inf, out)
         if r.range_bias_max_m > 0:
@@ -689,18 +708,21 @@ class BatchSim:
         if "slip" in self.noise:
             slip = self.rand.slip_max * self.noise["slip"].take(all_envs)
         k_sub = self.config.substeps
-        dts = dt / k_sub
+        if dt is self._dt_nominal:
+            dts, t = self._dts_nominal, self._t_nominal
+        else:
+            dts = dt / k_sub
+            t = (np.arange(k_sub + 1, dtype=np.float64)[:, None] * dts[None, :])[..., None]
         # Each wheel approaches its target at the acceleration limit a, then holds it:
         # w(t) = w0 + clip(target − w0, ±a·t). Its exact mean over every substep drives the
         # substep's arc, so distances are exact for straight motion.
         accel = self.true_accel[None, :, None]
         delta = (target - self.wheels)[None]
         t_sat = np.abs(delta) / accel
-        t = (np.arange(k_sub + 1, dtype=np.float64)[:, None] * dts[None, :])[..., None]
         area = self.wheels[None] * t + np.where(
             t < t_sat, np.sign(delta) * accel * t * t / 2.0, delta * (t - t_sat / 2.0)
         )
-        wheel_k = np.diff(area, axis=0) / dts[None, :, None]  # mean rim speed per substep
+        wheel_k = (area[1:] - area[:-1]) / dts[None, :, None]  # mean rim speed per substep
         budget = (self.true_accel * dt)[:, None]
         wheel_end = self.wheels + np.minimum(np.maximum(target - self.wheels, -budget), budget)
         turning = wheel_k * noise_f[None] if "wheel_noise" in self.noise else wheel_k
@@ -710,7 +732,7 @@ class BatchSim:
             w = (turning[..., 1] - turning[..., 0]) / self.true_sep
             poses = integrate_substeps(self.pose, v, w, dts)
             odoms = poses
-            speeds = np.stack([v, w, v, w], axis=1)  # (K, 4, N)
+            speeds = None  # (K, 4, N), stacked below only if the narrow phase runs
             v_true, w_true = v, w
         else:
             ground = turning * (1.0 - slip)[None]
@@ -747,8 +769,7 @@ class BatchSim:
             # broad phase against the obstacles' positions at the start of the step
             circs = circs.copy()
             circs[:, self.n_static_circles :, 0:2] = mov_before
-        clear0 = _clearance_many(self.pose[None, :, :2], self.seg_pad, circs)[0]
-        near = np.flatnonzero(clear0 <= self.body_radius + sweep + 1e-6)
+        near = self._broad_phase(circs, self.body_radius + sweep + 1e-6)
         collided = np.zeros(n, dtype=bool)
         final_pose = poses[-1].copy()
         final_odom = odoms[-1].copy()
@@ -758,7 +779,10 @@ class BatchSim:
             c_sub = _clearance_many(poses[:, near, :2], self.seg_pad[near], self.circ_pad[near])
             margin = self.config.moving_obstacle_speed_mps * dt[near] if self.n_moving else 0.0
             may_touch[:, near] = c_sub <= self.body_radius[near] + margin + 1e-6
+        if near.size and speeds is None:
+            speeds = np.stack([v, w, v, w], axis=1)
         for i in near.tolist():
+            assert speeds is not None
             hit = self._narrow_phase(
                 i, poses, odoms, speeds, dts, mov_before, mov_after, may_touch[:, i]
             )
@@ -810,6 +834,34 @@ class BatchSim:
             "collision": collided.copy(),
         }
         return obs, reward, reached | collided, timed_out, info
+
+    def _broad_phase(self, circs: F64, reach: F64) -> I64:
+        """Envs whose clearance (distance to the nearest surface) is <= reach.
+
+        Without moving obstacles the geometry is fixed between resets and re-crops, so the
+        clearance at the pose where it was last computed (the anchor) minus the distance
+        moved since is a lower bound (triangle inequality); only envs where that bound is not
+        above ``reach`` (with a 1e-9 m margin for round-off) get the exact computation, which
+        decides exactly as computing it for every env would.
+        """
+        if self.n_moving:
+            clear = _clearance_many(self.pose[None, :, :2], self.seg_pad, circs)[0]
+            return np.flatnonzero(clear <= reach)
+        xy = self.pose[:, :2]
+        moved = xy - self._anchor_xy
+        bound = self._anchor_clear - np.hypot(moved[:, 0], moved[:, 1])
+        check = (bound - 1e-9 <= reach).nonzero()[0]
+        if check.size == 0:
+            return check
+        if check.size == self.n:
+            clear = _clearance_many(xy[None], self.seg_pad, circs)[0]
+            self._anchor_xy[:] = xy
+            self._anchor_clear[:] = clear
+            return (clear <= reach).nonzero()[0]
+        clear = _clearance_many(xy[None, check], self.seg_pad[check], circs[check])[0]
+        self._anchor_xy[check] = xy[check]
+        self._anchor_clear[check] = clear
+        return check[clear <= reach[check]]
 
     def _narrow_phase(
         self,
