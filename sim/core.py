@@ -705,8 +705,6 @@ class BatchSim:
             self.act_queue = np.roll(self.act_queue, 1, axis=1)
             self.act_queue[:, 0] = radps
             radps = self.act_queue[all_envs, self.act_delay]
-        limit = self.true_max_wheel[:, None]
-        target = np.minimum(np.maximum(radps * self.true_radius[:, None], -limit), limit)
         dt = self._dt_nominal
         if "jitter" in self.noise:
             dt = dt * (
@@ -728,6 +726,36 @@ class BatchSim:
         # Each wheel approaches its target at the acceleration limit a, then holds it:
         # w(t) = w0 + clip(target − w0, ±a·t). Its exact mean over every substep drives the
         # substep's arc, so distances are exact for straight motion.
+        if n == 1 and self._odom_is_truth and "wheel_noise" not in self.noise:
+            wheel_end, v, w, poses = self._motion_one(radps, dt, dts)
+            odoms = poses
+            speeds = None
+            v_true, w_true = v, w
+        else:
+            wheel_end, poses, odoms, speeds, v, w, v_true, w_true = self._motion(
+                radps, dt, dts, t, noise_f, slip
+            )
+        sweep = ((np.abs(v_true) + np.abs(w_true) * self.body_radius) * dts).sum(axis=0)
+        wheels = wheel_end
+        self.wheels = wheels
+        mov_before = mov_after = None
+        if self.n_moving:
+            mov_before, mov_after = self._advance_moving(dt)
+            sweep += self.config.moving_obstacle_speed_mps * dt
+        # ---- collisions: numpy broad phase, pymunk narrow phase
+        if self.n_moving:
+            self._geometry()  # write the obstacles' new positions into circ_pad
+        return self._collide_and_observe(
+            cmd_action, dt, dts, poses, odoms, speeds, v, w, sweep, mov_before, mov_after
+        )
+
+    def _motion(
+        self, radps: F64, dt: F64, dts: F64, t: F64, noise_f: F64, slip: F64
+    ) -> tuple[F64, F64, F64, F64 | None, F64, F64, F64, F64]:
+        """Motor model and arcs for all envs: wheels at the end, poses, odometry, speeds."""
+        n = self.n
+        limit = self.true_max_wheel[:, None]
+        target = np.minimum(np.maximum(radps * self.true_radius[:, None], -limit), limit)
         accel = self.true_accel[None, :, None]
         delta = (target - self.wheels)[None]
         t_sat = np.abs(delta) / accel
@@ -766,16 +794,84 @@ class BatchSim:
             odoms = both[:, n:]
             speeds = np.stack([v[:, :n], w[:, :n], v[:, n:], w[:, n:]], axis=1)  # (K, 4, N)
             v_true, w_true = v[:, :n], w[:, :n]
-        sweep = ((np.abs(v_true) + np.abs(w_true) * self.body_radius) * dts).sum(axis=0)
-        wheels = wheel_end
-        self.wheels = wheels
-        mov_before = mov_after = None
-        if self.n_moving:
-            mov_before, mov_after = self._advance_moving(dt)
-            sweep += self.config.moving_obstacle_speed_mps * dt
-        # ---- collisions: numpy broad phase, pymunk narrow phase
-        if self.n_moving:
-            self._geometry()  # write the obstacles' new positions into circ_pad
+        return wheel_end, poses, odoms, speeds, v, w, v_true, w_true
+
+    def _motion_one(self, radps: F64, dt: F64, dts: F64) -> tuple[F64, F64, F64, F64]:
+        """:meth:`_motion` then :func:`integrate_substeps` for one env without wheel noise,
+        slip or scaling, in Python floats: the same IEEE operations in the same order as the
+        array code (sin and cos through the same numpy functions), so the result is
+        bit-identical (tests/test_sim_env.py compares single and batched envs). Returns
+        (wheels at the end (1, 2), v (K, 1), w (K, 1), poses (K + 1, 1, 3)).
+        """
+        k = self.config.substeps
+        radius = float(self.true_radius[0])
+        limit = float(self.true_max_wheel[0])
+        accel = float(self.true_accel[0])
+        h = float(dts[0])
+        budget = accel * float(dt[0])
+        times = [float(i) * h for i in range(k + 1)]
+        rims = []  # per wheel: mean rim speed of every substep
+        ends = []
+        for w0, rate in zip(self.wheels[0].tolist(), radps[0].tolist(), strict=True):
+            target = min(max(rate * radius, -limit), limit)
+            delta = target - w0
+            t_sat = abs(delta) / accel
+            sign = 1.0 if delta > 0.0 else -1.0 if delta < 0.0 else 0.0
+            area = [
+                w0 * ti
+                + (sign * accel * ti * ti / 2.0 if ti < t_sat else delta * (ti - t_sat / 2.0))
+                for ti in times
+            ]
+            rims.append([(area[i + 1] - area[i]) / h for i in range(k)])
+            ends.append(w0 + min(max(delta, -budget), budget))
+        left, right = rims
+        sep = float(self.true_sep[0])
+        v = [0.5 * (left[i] + right[i]) for i in range(k)]
+        w = [(right[i] - left[i]) / sep for i in range(k)]
+        # integrate_substeps
+        x, y, yaw = self.pose[0].tolist()
+        dth = [wi * h for wi in w]
+        turned = [0.0]
+        for i, d in enumerate(dth):
+            turned.append(d if i == 0 else turned[-1] + d)  # cumsum copies the first term
+        theta = [yaw + tr for tr in turned]
+        half = [0.5 * d for d in dth]
+        mid = [theta[i] + half[i] for i in range(k)]
+        safe = [hf if hf != 0.0 else 1.0 for hf in half]
+        sin_safe = np.sin(np.array(safe)).tolist()
+        chord = [v[i] * h * (sin_safe[i] / safe[i] if half[i] != 0.0 else 1.0) for i in range(k)]
+        mids = np.array(mid)
+        cos_mid = np.cos(mids).tolist()
+        sin_mid = np.sin(mids).tolist()
+        rows = [[x, y, yaw]]
+        sx = sy = 0.0
+        for i in range(k):
+            px = cos_mid[i] * chord[i]
+            py = sin_mid[i] * chord[i]
+            sx = px if i == 0 else sx + px
+            sy = py if i == 0 else sy + py
+            rows.append([x + sx, y + sy, (theta[i + 1] + math.pi) % (2 * math.pi) - math.pi])
+        poses = np.array(rows).reshape(k + 1, 1, 3)
+        return np.array([ends]), np.array(v)[:, None], np.array(w)[:, None], poses
+
+    def _collide_and_observe(
+        self,
+        cmd_action: F64,
+        dt: F64,
+        dts: F64,
+        poses: F64,
+        odoms: F64,
+        speeds: F64 | None,
+        v: F64,
+        w: F64,
+        sweep: F64,
+        mov_before: F64 | None,
+        mov_after: F64 | None,
+    ) -> tuple[npt.NDArray[np.float32], F64, Bool, Bool, dict[str, Any]]:
+        """Collisions (numpy broad phase, pymunk narrow phase), then sensing and the state."""
+        n = self.n
+        k_sub = self.config.substeps
+        all_envs = self._all_envs
         circs = self.circ_pad
         if self.n_moving and mov_before is not None:
             # broad phase against the obstacles' positions at the start of the step
