@@ -205,8 +205,21 @@ def _beam_dirs(n_beams: int, inc: float) -> npt.NDArray[np.float32]:
     return _BEAM_CACHE[key]
 
 
-#: Back faces, invalid circles: an interval width that covers no beam.
-_NO_BEAMS = -8.0
+def _beam_cos_sin(
+    n_beams: int, inc: float
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """The columns of :func:`_beam_dirs` as contiguous arrays (cached)."""
+    key = (n_beams, inc)
+    if key not in _BEAM_COS_SIN:
+        dirs = _beam_dirs(n_beams, inc)
+        _BEAM_COS_SIN[key] = (dirs[:, 0].copy(), dirs[:, 1].copy())
+    return _BEAM_COS_SIN[key]
+
+
+_BEAM_COS_SIN: dict[tuple[int, float], tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]] = {}
+
+#: Up to this many worlds, :func:`_cast_rays_padded_few` is faster; above, the batch version.
+FEW_WORLDS = 3
 
 
 def cast_rays_padded(
@@ -227,9 +240,34 @@ def cast_rays_padded(
         (N, n_beams) float32 distances, +inf where nothing is hit. Interval bookkeeping is
         float64; the per-(beam, surface) arithmetic is float32 (≈1e-6 m at 3.5 m).
 
-    Written for few numpy calls (a single env makes one call per step): segments and circles
-    are rotated together, back faces and invalid circles get an empty beam interval instead of
-    being compacted out, and one interval expansion serves both kinds of surface.
+    Two implementations with bit-identical results: one with few numpy calls for a few worlds
+    (a single env is dominated by per-call overhead) and one that compacts the arrays first
+    for many worlds (dominated by array work).
+    """
+    if origins.shape[0] <= FEW_WORLDS:
+        return _cast_rays_padded_few(
+            origins, base_angles, n_beams, angle_increment, segments, circles
+        )
+    return _cast_rays_padded_batch(
+        origins, base_angles, n_beams, angle_increment, segments, circles
+    )
+
+
+#: Back faces, invalid circles: an interval width that covers no beam.
+_NO_BEAMS = -8.0
+
+
+def _cast_rays_padded_few(
+    origins: F64,
+    base_angles: F64,
+    n_beams: int,
+    angle_increment: float,
+    segments: F64,
+    circles: F64,
+) -> npt.NDArray[np.float32]:
+    """:func:`cast_rays_padded` for a few worlds, written for few numpy calls: segments and
+    circles are rotated together, back faces and invalid circles get an empty beam interval
+    instead of being compacted out, and one interval expansion serves both kinds of surface.
     """
     n = origins.shape[0]
     n_seg = segments.shape[1]
@@ -330,4 +368,93 @@ def cast_rays_padded(
         np.minimum.at(out, np.concatenate((fs, fc)), np.concatenate(t_parts))
     else:
         np.minimum.at(out, flat, t_parts[0])
+    return out.reshape(n, n_beams)
+
+
+def _cast_rays_padded_batch(
+    origins: F64,
+    base_angles: F64,
+    n_beams: int,
+    angle_increment: float,
+    segments: F64,
+    circles: F64,
+) -> npt.NDArray[np.float32]:
+    """:func:`cast_rays_padded` for many worlds: back faces and invalid circles are compacted
+    out before the trigonometry, which pays when the arrays are large."""
+    n = origins.shape[0]
+    out = np.full(n * n_beams, np.inf, dtype=np.float32)
+    ck, sk = _beam_cos_sin(n_beams, angle_increment)
+    cb = np.cos(base_angles)[:, None]
+    sb = np.sin(base_angles)[:, None]
+    ox = origins[:, 0:1]
+    oy = origins[:, 1:2]
+    env_base = np.arange(n, dtype=np.int64) * n_beams
+    if segments.shape[1]:
+        ax0 = segments[..., 0] - ox
+        ay0 = segments[..., 1] - oy
+        ex0 = segments[..., 2] - segments[..., 0]
+        ey0 = segments[..., 3] - segments[..., 1]
+        # cross(A, e) is rotation invariant: the front test needs no rotation
+        num = ax0 * ey0 - ay0 * ex0
+        front = np.flatnonzero(num < 0.0)
+        if front.size:
+            ax0, ay0, ex0, ey0 = (v.ravel()[front] for v in (ax0, ay0, ex0, ey0))
+            envs = front // segments.shape[1]
+            c = cb[envs, 0]
+            sn = sb[envs, 0]
+            ax = c * ax0 + sn * ay0  # into the frame of beam 0
+            ay = c * ay0 - sn * ax0
+            ex = c * ex0 + sn * ey0
+            ey = c * ey0 - sn * ex0
+            th_a = np.arctan2(ay, ax)
+            th_b = np.arctan2(ay + ey, ax + ex)
+            r_lo = np.mod(th_b, TWO_PI)
+            width = np.mod(th_a - th_b, TWO_PI)
+            lo, hi, wrap = _intervals(r_lo, width, angle_increment)
+            prim, beam = _pairs(lo, hi, n_beams)
+            if wrap.size:
+                prim = np.concatenate((np.arange(front.size), wrap))[prim]
+            ex32 = ex.astype(np.float32)
+            ey32 = ey.astype(np.float32)
+            num32 = num.ravel()[front].astype(np.float32)
+            base = env_base[envs]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = num32[prim] / (ck[beam] * ey32[prim] - sk[beam] * ex32[prim])
+            # num < 0 and, for beams inside the segment's angular span, the denominator < 0:
+            # |t| only differs from t at grazing round-off, where it is huge (harmless)
+            np.minimum.at(out, base[prim] + beam, np.abs(t))
+    if circles.shape[1]:
+        x0 = circles[..., 0] - ox
+        y0 = circles[..., 1] - oy
+        rad = circles[..., 2]
+        dist = np.hypot(x0, y0)
+        valid = np.flatnonzero((dist > rad) & (rad > 0.0))
+        if valid.size:
+            x0, y0, rad, dist = (
+                x0.ravel()[valid],
+                y0.ravel()[valid],
+                rad.ravel()[valid],
+                dist.ravel()[valid],
+            )
+            envs = valid // circles.shape[1]
+            c = cb[envs, 0]
+            s = sb[envs, 0]
+            cx = c * x0 + s * y0
+            cy = c * y0 - s * x0
+            half = np.arcsin(rad / dist)
+            r_lo = np.mod(np.arctan2(cy, cx) - half, TWO_PI)
+            lo, hi, wrap = _intervals(r_lo, 2.0 * half, angle_increment)
+            prim, beam = _pairs(lo, hi, n_beams)
+            if wrap.size:
+                prim = np.concatenate((np.arange(valid.size), wrap))[prim]
+            pcx = cx.astype(np.float32)[prim]
+            pcy = cy.astype(np.float32)[prim]
+            r = rad.astype(np.float32)[prim]
+            cbm = ck[beam]
+            sbm = sk[beam]
+            proj = cbm * pcx + sbm * pcy
+            perp = cbm * pcy - sbm * pcx
+            t = proj - np.sqrt(np.maximum(r * r - perp * perp, np.float32(0.0)))
+            # t >= 0 for a sensor outside the circle; round-off can make it -0.000001
+            np.minimum.at(out, env_base[envs][prim] + beam, np.maximum(t, np.float32(0.0)))
     return out.reshape(n, n_beams)
