@@ -628,7 +628,10 @@ class BatchSim:
             observed = self.scan_queue[envs, self.scan_delay[envs]]
         else:
             observed = fresh
-        self.ranges[envs] = observed
+        if envs.size == self.n:
+            self.ranges[...] = observed
+        else:
+            self.ranges[envs] = observed
         s = self.sensor
         if envs.size == 1:
             # one scan: the contract's per-scan path (what compute_sectors runs; it equals
@@ -640,7 +643,7 @@ class BatchSim:
                 s.range_max_m,
                 self.spec.max_range_m,
             )
-            self.sectors[envs] = one.distances
+            self.sectors[int(envs[0])] = one.distances
             return
         sec = compute_sectors_batch(
             observed,
