@@ -94,6 +94,35 @@ def _contract_floor_us() -> float:
     return round(1e6 * (time.process_time() - c0) / n, 1)
 
 
+def _contract_one_row_us() -> float:
+    """CPU µs per single-env step in the contract's per-scan calls, which the one-env simulator
+    uses (``actions_to_commands`` on one action, ``sectors_from_ranges`` on one scan,
+    ``build_state``; each equals its batch row exactly)."""
+    from mapless.runtime.contract import (
+        Contract,
+        actions_to_commands,
+        build_state,
+        sector_layout,
+        sectors_from_ranges,
+    )
+    from mapless.sim.sensors import LDS01
+
+    contract = Contract()
+    layout = sector_layout(LDS01.angle_min_rad, LDS01.angle_increment_rad, LDS01.n_beams, 0.0)
+    ranges = np.random.default_rng(0).uniform(0.2, 3.4, 360).astype(np.float32)
+    ranges[::7] = np.inf  # some "no return" beams, as in a room larger than the range
+    action = np.array([0.3, 0.5])
+    pose = np.zeros(3)
+    goal = np.ones(2)
+    n = 2000
+    c0 = time.process_time()
+    for _ in range(n):
+        cmd = actions_to_commands(action, contract.robot)
+        sec = sectors_from_ranges(ranges, layout, 0.12, 3.5, contract.max_range_m)
+        build_state(sec.distances, pose, goal, cmd.action, contract)
+    return round(1e6 * (time.process_time() - c0) / n, 1)
+
+
 def _measure_batched(
     scenario: str,
     sensor: str,
@@ -174,7 +203,10 @@ def run_benchmark(
     training = {"sensor": "lds01_frontal"}
     results["single_lds01_360"] = _measure_single(scenario, "lds01", seconds)
     results["single_lds01_frontal_181"] = _measure_single(scenario, "lds01_frontal", seconds)
+    # the batched contract calls at N = 1 (what a one-env step used to make) ...
     results["single_contract_calls_cpu_us_per_step"] = _contract_floor_us()
+    # ... and the per-scan calls the one-env simulator makes now
+    results["single_contract_one_row_calls_cpu_us_per_step"] = _contract_one_row_us()
     results["batched_training_random"] = _measure_batched(
         scenario, num_envs=num_envs, seconds=seconds, **training
     )

@@ -98,30 +98,18 @@ def integrate_substeps(pose: F64, v: F64, w: F64, dt: F64) -> F64:
 
     Same arcs as :func:`integrate`, accumulated with cumulative sums.
     """
-    k, n = v.shape
-    dth = w * dt
-    turned = np.empty((k + 1, n))
-    turned[0] = 0.0
-    np.cumsum(dth, 0, out=turned[1:])
-    theta = pose[:, 2] + turned
+    dth = w * dt[None]
+    theta = pose[None, :, 2] + np.concatenate([np.zeros((1, pose.shape[0])), np.cumsum(dth, 0)])
+    mid = theta[:-1] + 0.5 * dth
     half = 0.5 * dth
-    mid = theta[:-1] + half
     nonzero = half != 0.0
     safe = np.where(nonzero, half, 1.0)
-    chord = v * dt * np.where(nonzero, np.sin(safe) / safe, 1.0)
-    trig = np.empty((2, k, n))
-    np.cos(mid, out=trig[0])
-    np.sin(mid, out=trig[1])
-    trig *= chord
-    np.cumsum(trig, 1, out=trig)
-    out = np.empty((k + 1, n, 3))
+    chord = v * dt[None] * np.where(nonzero, np.sin(safe) / safe, 1.0)
+    out = np.empty((v.shape[0] + 1, pose.shape[0], 3))
     out[0] = pose
-    np.add(pose[:, 0], trig[0], out=out[1:, :, 0])
-    np.add(pose[:, 1], trig[1], out=out[1:, :, 1])
-    yaw = out[1:, :, 2]
-    np.add(theta[1:], math.pi, out=yaw)
-    np.mod(yaw, 2 * math.pi, out=yaw)
-    yaw -= math.pi
+    out[1:, :, 0] = pose[None, :, 0] + np.cumsum(chord * np.cos(mid), 0)
+    out[1:, :, 1] = pose[None, :, 1] + np.cumsum(chord * np.sin(mid), 0)
+    out[1:, :, 2] = np.mod(theta[1:] + math.pi, 2 * math.pi) - math.pi
     return out
 
 
