@@ -15,6 +15,12 @@ Per control step (``control_period_s``, 0.2 s):
    contact time, and the robot stops at the last contact-free pose;
 4. LiDAR: vectorized raycasting, sensor randomization, optional sensor latency;
 5. the contract's ``compute_sectors_batch`` and ``build_states`` give the 14-dim state.
+
+One world (N = 1) takes the contract's per-scan functions instead (``actions_to_commands`` on
+one action, ``sectors_from_ranges`` on one scan, ``build_state``; each equals its batch row
+exactly), a raycaster variant with few numpy calls, and the motor model in Python floats: the
+same operations in the same order, so single and batched trajectories stay bit-identical
+while the single env pays far less numpy per-call overhead.
 """
 
 from __future__ import annotations
