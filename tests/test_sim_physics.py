@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from mapless.runtime.contract import compute_sectors_batch
@@ -60,6 +60,7 @@ def test_lidar_ranges_match_closed_form_in_known_room(pose: tuple[float, float, 
     h=st.floats(0.05, 0.8),
     rot=st.floats(0.0, math.pi),
 )
+@example(x=0.0, y=0.2, yaw=0.0, bx=1.0, by=0.0, w=0.5, h=0.5, rot=0.0)  # tangent beam
 def test_raycaster_matches_brute_force(
     x: float, y: float, yaw: float, bx: float, by: float, w: float, h: float, rot: float
 ) -> None:
@@ -79,6 +80,9 @@ def test_raycaster_matches_brute_force(
     ang = yaw + inc * np.arange(n)
     d = np.stack([np.cos(ang), np.sin(ang)], axis=1)
     best = np.full(n, np.inf)
+    # Beams that graze a segment end or touch the circle tangentially are a tie between hit
+    # and miss that rounding decides either way: they are not compared.
+    grazing = np.zeros(n, dtype=bool)
     for ax, ay, qx, qy in edges:
         e = np.array([qx - ax, qy - ay])
         den = d[:, 0] * e[1] - d[:, 1] * e[0]
@@ -88,9 +92,11 @@ def test_raycaster_matches_brute_force(
             u = (rel[0] * d[:, 1] - rel[1] * d[:, 0]) / den
         ok = (t > 0) & (u >= 0) & (u <= 1)
         best = np.where(ok, np.minimum(best, t), best)
+        grazing |= (t > 0) & ((np.abs(u) < 1e-9) | (np.abs(u - 1) < 1e-9))
     proj = (bx - x) * d[:, 0] + (by - y) * d[:, 1]
     perp2 = (bx - x) ** 2 + (by - y) ** 2 - proj**2
     hit = (perp2 <= 0.04) & (proj > 0)
+    grazing |= (np.abs(perp2 - 0.04) < 1e-9) & (proj > 0)
     best = np.where(hit, np.minimum(best, proj - np.sqrt(np.maximum(0.04 - perp2, 0))), best)
     inside_box = False
     from mapless.sim.layout import points_in_polygons
@@ -98,7 +104,7 @@ def test_raycaster_matches_brute_force(
     inside_box = bool(points_in_polygons(np.array([[x, y]]), polys).any())
     if inside_box:
         return
-    np.testing.assert_allclose(got, best, atol=1e-7)
+    np.testing.assert_allclose(got[~grazing], best[~grazing], atol=1e-7)
 
 
 def test_frontal_profile_gives_the_same_sectors_as_full_lds01() -> None:
