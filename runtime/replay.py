@@ -1313,6 +1313,27 @@ def _commit_out_dir(tmp: Path, out_dir: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
+@contextlib.contextmanager
+def _atomic_out_dir(out_dir: Path, overwrite: bool) -> Iterator[Path]:
+    """Yield a temporary folder that replaces ``out_dir`` only when the block succeeds.
+
+    On any failure the temporary folder is removed, so a partial output never looks complete;
+    write errors become a one-line MaplessRuntimeError.
+    """
+    tmp = _prepare_out_dir(out_dir, overwrite)
+    try:
+        yield tmp
+        _commit_out_dir(tmp, out_dir)
+    except OSError as exc:  # reading errors became MaplessRuntimeError inside open_bag
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise MaplessRuntimeError(
+            f"cannot write the replay output to {str(out_dir)!r}: {exc.strerror or exc}"
+        ) from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
 def replay_bag(
     bag: str | os.PathLike[str],
     model: str | os.PathLike[str] | Policy,
@@ -1342,20 +1363,11 @@ def replay_bag(
     out = Path(out_dir)
     bag_path = resolve_bag_path(bag)
     policy = load_policy(model, contract)
-    tmp = _prepare_out_dir(out, opts.overwrite)
     gc_was_enabled = gc.isenabled()
     gc.disable()  # ~8% faster; what a replay allocates per scan forms no reference cycles
     try:
-        summary = _replay_into(bag_path, model, policy, tmp, opts, contract)
-        _commit_out_dir(tmp, out)
-    except OSError as exc:  # reading errors became MaplessRuntimeError inside open_bag
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise MaplessRuntimeError(
-            f"cannot write the replay output to {str(out)!r}: {exc.strerror or exc}"
-        ) from None
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        with _atomic_out_dir(out, opts.overwrite) as tmp:
+            summary = _replay_into(bag_path, model, policy, tmp, opts, contract)
     finally:
         if gc_was_enabled:
             gc.enable()
@@ -1740,9 +1752,8 @@ def replay_bags(
         names = [f"{i:02d}_{n}" for i, n in enumerate(names)]
     opts = options or ReplayOptions()
     # All bags go into one temporary folder that replaces out_dir at the end, as one bag does.
-    tmp = _prepare_out_dir(out, opts.overwrite)
     inner = dataclasses.replace(opts, overwrite=False)
-    try:
+    with _atomic_out_dir(out, opts.overwrite) as tmp:
         summaries = []
         for bag, name in zip(bags, names, strict=True):
             s = replay_bag(bag, policy, tmp / name, inner, contract)
@@ -1751,15 +1762,6 @@ def replay_bags(
             summaries.append(s)
         index = {"out_dir": str(out), "bags": summaries}
         (tmp / "index.json").write_text(json.dumps(json_safe(index), indent=2) + "\n")
-        _commit_out_dir(tmp, out)
-    except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise MaplessRuntimeError(
-            f"cannot write the replay output to {str(out)!r}: {exc.strerror or exc}"
-        ) from None
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return index
 
 
