@@ -794,6 +794,22 @@ def action_to_command(
     return actions_to_commands(a, robot)
 
 
+def wheel_radps_to_actions(
+    wheel_radps: npt.ArrayLike, robot: RobotProfile
+) -> npt.NDArray[np.float64]:
+    """The inverse of the command's wheel conversion: wheel rad/s (..., 2) → actions in [−1, 1].
+
+    What a simulator or a test needs to apply commands received as wheel angular velocities
+    (e.g. from a ros2_control topic) with the same kinematics the commands were made with.
+    """
+    w = np.asarray(wheel_radps, dtype=np.float64)
+    if w.shape[-1:] != (ACTION_DIM,):
+        raise MaplessRuntimeError(
+            f"wheel velocities must have last dimension {ACTION_DIM} (left, right), got {w.shape}"
+        )
+    return sanitize_actions(w * robot.wheel_radius_m / robot.max_wheel_speed_mps)
+
+
 def zero_command(robot: RobotProfile) -> WheelCommands:
     """The stop command."""
     return action_to_command((0.0, 0.0), robot)
@@ -839,6 +855,7 @@ __all__ = [
     "scan_to_sectors",
     "sector_layout",
     "sectors_from_ranges",
+    "wheel_radps_to_actions",
     "wrap_angle",
     "zero_command",
 ]

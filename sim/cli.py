@@ -62,7 +62,7 @@ def render_episode(
     if out.suffix.lower() not in (".gif", ".png"):
         raise SimError(f"output must end in .gif or .png, got {str(out)!r}")
     env = make_env(scenario, render_mode="rgb_array", **config)
-    act = load_policy(policy, seed)
+    act = load_policy(policy, seed, contract=env.sim.contract)
     obs, info = env.reset(seed=seed)
     frames = [render_world(env.sim, 0, size=size)]
     total = 0.0

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from mapless.runtime.contract import Contract
 from mapless.sim.errors import SimError
 
 Policy = Callable[[npt.NDArray[np.float32]], npt.NDArray[np.float32]]
@@ -51,7 +52,7 @@ def goal_seeking_policy() -> Policy:
     return act
 
 
-def load_policy(spec: str, seed: int = 0) -> Policy:
+def load_policy(spec: str, seed: int = 0, contract: Contract | None = None) -> Policy:
     """random, heuristic, a checkpoint .pt (needs mapless.train) or an .onnx file."""
     if spec == "random":
         return random_policy(seed)
@@ -74,11 +75,11 @@ def load_policy(spec: str, seed: int = 0) -> Policy:
                 raise SimError(
                     f"cannot run {path}: mapless.runtime.onnx_policy is not available ({exc2})"
                 ) from exc2
-            onnx = OnnxPolicy(path)
+            onnx = OnnxPolicy(path, contract=contract)
             return lambda obs: np.asarray(onnx.act(np.asarray(obs, np.float32)), np.float32)
         raise SimError(
             f"cannot run checkpoint {path}: mapless.train is not available ({exc}); install "
             "mapless[train] or export it to ONNX"
         ) from exc
-    policy, _meta = train_load_policy(path)
+    policy, _meta = train_load_policy(path, contract=contract)
     return policy

@@ -41,7 +41,7 @@ def rollout(
     from mapless.runtime.contract import action_to_command
 
     env = make_env(scenario, **config)
-    act = load_policy(policy, seed) if isinstance(policy, str) else policy
+    act = load_policy(policy, seed, env.sim.contract) if isinstance(policy, str) else policy
     obs, _ = env.reset(seed=seed)
     sim = env.sim
     s = sim.sensor

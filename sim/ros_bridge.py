@@ -45,6 +45,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64MultiArray, String
 
+from mapless.runtime.contract import wheel_radps_to_actions
 from mapless.sim.errors import SimError
 
 logger = logging.getLogger(__name__)
@@ -580,7 +581,7 @@ def closed_loop(
                 answers.append(status)
                 if status["obs"] is not None:
                     diff = max(diff, float(np.max(np.abs(np.asarray(status["obs"]) - obs))))
-                action = wheels * robot.wheel_radius_m / robot.max_wheel_speed_mps
+                action = wheel_radps_to_actions(wheels, robot)
                 obs, _, terminated, truncated, info = env.step(action)
                 steps += 1
                 distance = float(info["goal_distance"])

@@ -568,3 +568,16 @@ def test_one_state_equals_its_batch_row(sectors: list[list[float]], data: st.Dat
     for i in range(n):
         one = build_state(np.asarray(sectors[i]), poses[i], goals[i], prevs[i], contract)
         np.testing.assert_array_equal(one, batch[i])
+
+
+@given(
+    st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=2, max_size=2),
+    st.sampled_from(["turtlebot3_burger", "turtlebot3_waffle_pi"]),
+)
+def test_wheel_radps_inverts_the_commands_wheels(action: list[float], name: str) -> None:
+    from mapless.runtime.contract import wheel_radps_to_actions
+
+    robot = load_profile(name)
+    command = actions_to_commands(np.asarray(action), robot)
+    back = wheel_radps_to_actions(command.wheel_radps, robot)
+    np.testing.assert_allclose(back, command.action, atol=1e-12)

@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+from mapless.runtime.contract import Contract
 from mapless.train.errors import TrainError
 from mapless.train.models import ActorCritic
 from mapless.train.ppo import (
@@ -146,10 +147,13 @@ def evaluate(env: Any, policy: Policy, episodes: int, seed: int, scenario: str =
     return EvalResult.from_episodes(outcomes, returns, lengths, seed, scenario)
 
 
-def load_policy(path: str | Path) -> tuple[Policy, dict[str, Any]]:
+def load_policy(
+    path: str | Path, contract: Contract | None = None
+) -> tuple[Policy, dict[str, Any]]:
     """Open a checkpoint (``.pt``) or ONNX file (``.onnx``) as a policy; also returns metadata.
 
-    Both refuse an artifact made under another contract than the default ``Contract()``.
+    Both refuse an artifact made under another contract than ``contract`` (default
+    ``Contract()``): pass the contract of the env the policy will drive.
     """
     p = Path(path)
     if p.suffix == ".onnx":
@@ -159,7 +163,7 @@ def load_policy(path: str | Path) -> tuple[Policy, dict[str, Any]]:
             raise TrainError(
                 f"cannot evaluate {p}: mapless.runtime.onnx_policy unavailable: {exc}"
             ) from exc
-        onnx_policy = OnnxPolicy(p)
+        onnx_policy = OnnxPolicy(p, contract=contract)
 
         def act(obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
             result: npt.NDArray[np.float32] = np.asarray(
@@ -170,7 +174,7 @@ def load_policy(path: str | Path) -> tuple[Policy, dict[str, Any]]:
         return act, {"kind": "onnx", "path": str(p)}
     from mapless.train.checkpoint import load_checkpoint
 
-    model, checkpoint = load_checkpoint(p)
+    model, checkpoint = load_checkpoint(p, contract=contract)
     meta = {
         "kind": "checkpoint",
         "path": str(p),
