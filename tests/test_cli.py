@@ -7,7 +7,7 @@ import json
 import pytest
 from conftest import BAGS, require_shared
 
-from mapless.runtime.cli import BENCHES, COMMANDS, main
+from mapless.cli import BENCHES, COMMANDS, main
 from mapless.runtime.contract import Contract
 
 

@@ -19,12 +19,12 @@ import pytest
 import torch
 from conftest import BAGS, REPO_ROOT, require_shared
 
+from mapless.cli import main
 from mapless.export import exporter, sources
 from mapless.export import metadata as md
 from mapless.export.errors import ExportError
 from mapless.export.inspect import format_inspection, inspect_file
 from mapless.runtime import onnx_policy as op
-from mapless.runtime.cli import main
 from mapless.runtime.contract import STATE_DIM, Contract
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.onnx_policy import OnnxPolicy

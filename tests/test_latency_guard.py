@@ -1,4 +1,4 @@
-"""The latency benchmark (mapless.runtime.bench_latency) and the one timed real-time guard.
+"""The latency benchmark (mapless.bench.latency) and the one timed real-time guard.
 
 Speed targets are benchmarks (``mapless bench latency``, docs/benchmarks.md). The single timed
 test here only guards real-time use with a wide margin: a full-pipeline p99 under 2 ms is 1/100
@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mapless.runtime import bench_latency as bl
-from mapless.runtime.cli import main as cli_main
+from mapless.bench import latency as bl
+from mapless.cli import main as cli_main
 from mapless.runtime.contract import Contract, check_scan_geometry, compute_sectors
 from mapless.runtime.controller import ControllerState
 
@@ -31,7 +31,7 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     if shipped is not None:
         return shipped
     pytest.importorskip("torch")
-    from mapless.export.torch_latency import write_synthetic_policy
+    from mapless.bench.torch_latency import write_synthetic_policy
 
     return write_synthetic_policy(tmp_path_factory.mktemp("latency") / "residual.onnx")
 

@@ -25,7 +25,7 @@ from replay_support import (
     write_tiny_policy,
 )
 
-from mapless.runtime.cli import main
+from mapless.cli import main
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.replay import ReplayOptions, replay_bag, replay_bags
 

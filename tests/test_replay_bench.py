@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 from replay_support import write_tiny_policy
 
-from mapless.runtime.cli import main
+from mapless.bench.replay import write_bench_bag
+from mapless.cli import main
 from mapless.runtime.replay import open_bag
-from mapless.runtime.replay_bench import write_bench_bag
 
 
 def test_bench_bag_is_a_360_beam_recording(tmp_path: Path) -> None:

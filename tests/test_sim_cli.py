@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from mapless.runtime.cli import main
+from mapless.cli import main
 from mapless.runtime.contract import Scan, scan_to_sectors
 from mapless.sim.record import rollout
 

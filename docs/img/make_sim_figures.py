@@ -111,7 +111,7 @@ def gifs() -> None:
             [
                 sys.executable,
                 "-m",
-                "mapless.runtime.cli",
+                "mapless.cli",
                 "sim",
                 "--policy",
                 POLICY,

@@ -20,7 +20,7 @@ alone. Conditions (see docs/benchmarks.md, "Latency"):
   it starts before and stops after;
 * ``beams_720``: a 720-beam scan instead of the 360-beam LDS-01 one;
 * ``arch_residual`` / ``arch_vanilla``: both architectures at batch 1 (a missing one is a
-  synthetic policy: real graph, random weights, written by :mod:`mapless.export.torch_latency`);
+  synthetic policy: real graph, random weights, written by :mod:`mapless.bench.torch_latency`);
 * paced loops at 10 Hz and 50 Hz (and 50 Hz under load) for a fixed duration: wake-up jitter,
   latency and deadline misses (a step that completes later than one period after its
   scheduled start);
@@ -105,7 +105,7 @@ while True:
 _BOOT = (
     "import json, os, sys; spec = json.loads(sys.argv[1]); cpus = spec.get('cpus'); "
     "cpus and os.sched_setaffinity(0, cpus); "
-    "from mapless.runtime.bench_latency import worker_main; sys.exit(worker_main(spec))"
+    "from mapless.bench.latency import worker_main; sys.exit(worker_main(spec))"
 )
 
 
@@ -507,7 +507,7 @@ def _torch_eager(
     command = [
         sys.executable,
         "-m",
-        "mapless.export.torch_latency",
+        "mapless.bench.torch_latency",
         "eager",
         "--onnx",
         str(model),
@@ -525,7 +525,7 @@ def _synthetic_policy(arch: str, path: Path) -> Path:
     command = [
         sys.executable,
         "-m",
-        "mapless.export.torch_latency",
+        "mapless.bench.torch_latency",
         "synth",
         "--arch",
         arch,
@@ -540,7 +540,7 @@ def _node_e2e(model: Path, scans: int, rate_hz: float, timeout_s: float) -> dict
     command = [
         sys.executable,
         "-m",
-        "mapless.export.node_latency",
+        "mapless.bench.node_latency",
         "--model",
         str(model),
         "--scans",

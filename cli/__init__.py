@@ -18,7 +18,7 @@ from mapless.runtime.version import __version__
 
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("mapless.export.demo", "the whole pipeline on example data (what `make demo` runs)"),
+    "demo": ("mapless.cli.demo", "the whole pipeline on example data (what `make demo` runs)"),
     "contract": ("mapless.runtime.contract_cli", "print the contract, or sectors of a bag"),
     "sim": ("mapless.sim.cli", "roll out a policy in the simulator and write a PNG or GIF"),
     "train": ("mapless.train.cli", "train a PPO policy"),
@@ -32,10 +32,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 #: ``mapless bench KIND`` -> (module, help)
 BENCHES: dict[str, tuple[str, str]] = {
-    "sim": ("mapless.sim.bench", "simulator env-steps/s"),
-    "train": ("mapless.train.bench", "training throughput"),
-    "replay": ("mapless.runtime.replay_bench", "bag replay scans/s"),
-    "latency": ("mapless.runtime.bench_latency", "scan-to-command latency"),
+    "sim": ("mapless.bench.sim", "simulator env-steps/s"),
+    "train": ("mapless.bench.train", "training throughput"),
+    "replay": ("mapless.bench.replay", "bag replay scans/s"),
+    "latency": ("mapless.bench.latency", "scan-to-command latency"),
 }
 
 

@@ -1,14 +1,14 @@
 """PyTorch side of ``mapless bench latency``: eager inference timing and synthetic policies.
 
-``mapless.runtime.bench_latency`` never imports torch (it is runtime code), so everything that
+``mapless.bench.latency`` never imports torch (it is runtime code), so everything that
 needs torch runs here, in a subprocess the benchmark starts:
 
-* ``python -m mapless.export.torch_latency synth --arch residual -o FILE.onnx`` writes a
+* ``python -m mapless.bench.torch_latency synth --arch residual -o FILE.onnx`` writes a
   policy of the real architecture (``ActorCritic(...).policy_module()``, the graph that
   ``mapless export`` produces) with random weights and the contract metadata, so latency can
   be measured before (or without) a trained policy. Inference time of these small MLPs does
   not depend on the weights' values.
-* ``python -m mapless.export.torch_latency eager --onnx FILE.onnx [--checkpoint FILE.pt]``
+* ``python -m mapless.bench.torch_latency eager --onnx FILE.onnx [--checkpoint FILE.pt]``
   times PyTorch eager inference of the checkpoint's deterministic policy and onnxruntime
   inference of the ONNX file, alternating blocks in the same process on the same states, and
   prints one JSON object (the ratio is eager / onnxruntime). Without a checkpoint it builds a
@@ -245,7 +245,7 @@ def _arch_of(metadata: dict[str, str]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mapless.export.torch_latency")
+    parser = argparse.ArgumentParser(prog="python -m mapless.bench.torch_latency")
     sub = parser.add_subparsers(dest="cmd", required=True)
     synth = sub.add_parser("synth", help="write a synthetic (random-weight) policy ONNX")
     synth.add_argument("--arch", default="residual", choices=("residual", "vanilla"))

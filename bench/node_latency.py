@@ -1,6 +1,6 @@
 """ROS 2 side of ``mapless bench latency``: the node's end-to-end latency over localhost DDS.
 
-``python -m mapless.export.node_latency --model POLICY.onnx [--scans 2000] [--rate 50]``
+``python -m mapless.bench.node_latency --model POLICY.onnx [--scans 2000] [--rate 50]``
 starts ``mapless node`` in its own process (:class:`mapless.sim.ros_bridge.NodeProcess`) and,
 in this process, a publisher/subscriber (:class:`mapless.sim.ros_bridge.RosEndpoint`). For each
 scan it publishes fresh odometry, 3 ms later the LaserScan, and waits for the node's command on
@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from mapless.runtime.bench_latency import make_scans, stats_us
+from mapless.bench.latency import make_scans, stats_us
 from mapless.sim.ros_bridge import NodeProcess, RosEndpoint, make_scan, random_domain_id
 
 logger = logging.getLogger(__name__)
@@ -106,7 +106,7 @@ def measure_node(
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mapless.export.node_latency")
+    parser = argparse.ArgumentParser(prog="python -m mapless.bench.node_latency")
     parser.add_argument("--model", required=True)
     parser.add_argument("--scans", type=int, default=2_000)
     parser.add_argument("--rate", type=float, default=50.0)

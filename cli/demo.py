@@ -66,7 +66,7 @@ def step_contract(out: Path, args: argparse.Namespace) -> dict[str, Any]:
 
 def _cli(*argv: str) -> None:
     """Run a documented ``mapless`` subcommand in-process; a non-zero exit fails the step."""
-    from mapless.runtime.cli import main
+    from mapless.cli import main
 
     print("  $ mapless " + " ".join(argv), flush=True)
     code = main(list(argv))
@@ -162,7 +162,7 @@ def step_closed_loop(out: Path, args: argparse.Namespace) -> dict[str, Any]:
 
 def step_latency(out: Path, args: argparse.Namespace) -> dict[str, Any]:
     """A short latency check of the exported policy against the real-time targets."""
-    from mapless.runtime import bench_latency
+    from mapless.bench import latency as bench_latency
 
     report = bench_latency.quick_report(out / "policy.onnx")
     print(bench_latency.format_report(report))
