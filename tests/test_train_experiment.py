@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mapless.train import bench, eval_cli, experiment
+from mapless.bench import train as bench
+from mapless.train import eval_cli, experiment
 from mapless.train.experiment import (
     BEGIN,
     END,
