@@ -23,8 +23,14 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+# mypy strict on every package. mypy cannot follow the editable install's import hook, so it
+# checks the packages through a link tree (build/typecheck/mapless/<pkg> -> <pkg>/) in which
+# `mapless.sim` etc. resolve: imports across packages are then typed, not Any.
+PACKAGES := runtime sim train export bench cli
 typecheck: $(STAMP)
-	$(BIN)/mypy runtime
+	rm -rf build/typecheck && mkdir -p build/typecheck/mapless
+	for p in $(PACKAGES); do ln -s ../../../$$p build/typecheck/mapless/$$p; done
+	MYPYPATH=build/typecheck $(BIN)/mypy $$(find -L build/typecheck/mapless -name '*.py' | sort)
 
 unit: $(STAMP)
 	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST $(BIN)/python -m pytest -q

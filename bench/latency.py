@@ -58,6 +58,7 @@ import onnxruntime as ort
 from mapless.runtime.contract import (
     Contract,
     Scan,
+    Sectors,
     actions_to_commands,
     build_state,
     compute_sectors,
@@ -249,9 +250,9 @@ def measure_pipeline(
     full = np.empty(iterations, dtype=np.int64)
     stamp = 0.0
     not_running = 0
-    sectors_list = []
-    states = []
-    actions = []
+    sectors_list: list[Sectors] = []
+    states: list[npt.NDArray[np.float32]] = []
+    actions: list[npt.NDArray[np.float32]] = []
     for i in range(warmup + iterations):
         stamp += 0.2
         scan = scans[i % k]
@@ -270,6 +271,11 @@ def measure_pipeline(
             if result.state is not ControllerState.RUNNING:
                 not_running += 1
         if i < k:
+            if result.sectors is None or result.obs is None or result.raw_action is None:
+                raise MaplessRuntimeError(
+                    f"benchmark step {i} did not run the policy ({result.fault}: "
+                    f"{result.detail}); the stages cannot be timed on its inputs"
+                )
             sectors_list.append(result.sectors)
             states.append(result.obs)
             actions.append(result.raw_action)

@@ -67,7 +67,11 @@ def measure_node(
             n_commands = len(endpoint.commands)
             t0 = time.monotonic()
             endpoint.publish_scan(msg)
-            got = endpoint.spin_until(lambda n=n_commands: len(endpoint.commands) > n, 2.0)
+
+            def answered(n: int = n_commands) -> bool:
+                return len(endpoint.commands) > n
+
+            got = endpoint.spin_until(answered, 2.0)
             if not got:
                 lost += 1
                 if lost > 20:

@@ -200,7 +200,7 @@ def run_benchmark(
             "loadavg_1min_at_start": round(os.getloadavg()[0], 2),
         },
     }
-    training = {"sensor": "lds01_frontal"}
+    training: dict[str, Any] = {"sensor": "lds01_frontal"}
     results["single_lds01_360"] = _measure_single(scenario, "lds01", seconds)
     results["single_lds01_frontal_181"] = _measure_single(scenario, "lds01_frontal", seconds)
     # the batched contract calls at N = 1 (what a one-env step used to make) ...

@@ -124,7 +124,7 @@ def read_scans(bag: Path, topic: str | None = None) -> list[Scan]:
         elif conns:
             conns = [c for c in conns if c.topic == conns[0].topic]
         for conn, _stamp, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
+            msg: Any = reader.deserialize(raw, conn.msgtype)  # a sensor_msgs/LaserScan
             scans.append(
                 Scan(
                     angle_min=float(msg.angle_min),

@@ -66,6 +66,7 @@ from mapless.sim.scenarios import (
 log = logging.getLogger(__name__)
 
 F64 = npt.NDArray[np.float64]
+AnyFloat = npt.NDArray[np.floating[Any]]
 I64 = npt.NDArray[np.int64]
 Bool = npt.NDArray[np.bool_]
 
@@ -400,7 +401,7 @@ class BatchSim:
         else:
             body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
             if robot.footprint:
-                shape = pymunk.Poly(body, [tuple(p) for p in robot.footprint])
+                shape = pymunk.Poly(body, list(robot.footprint))
             else:
                 shape = pymunk.Circle(body, robot.footprint_radius_m)
         world = World(
@@ -708,10 +709,10 @@ class BatchSim:
                 1.0
                 + self.rand.control_jitter * (2.0 * self.noise["jitter"].take(all_envs)[:, 0] - 1.0)
             )
-        noise_f = self._ones2
+        noise_f: AnyFloat = self._ones2  # float32 when drawn from the noise streams
         if "wheel_noise" in self.noise:
             noise_f = 1.0 + self.rand.wheel_noise_std * self.noise["wheel_noise"].take(all_envs)
-        slip = self._zeros2
+        slip: AnyFloat = self._zeros2
         if "slip" in self.noise:
             slip = self.rand.slip_max * self.noise["slip"].take(all_envs)
         k_sub = self.config.substeps
@@ -747,7 +748,7 @@ class BatchSim:
         )
 
     def _motion(
-        self, radps: F64, dt: F64, dts: F64, t: F64, noise_f: F64, slip: F64
+        self, radps: F64, dt: F64, dts: F64, t: F64, noise_f: AnyFloat, slip: AnyFloat
     ) -> tuple[F64, F64, F64, F64 | None, F64, F64, F64, F64]:
         """Motor model and arcs for all envs: wheels at the end, poses, odometry, speeds."""
         n = self.n
@@ -950,7 +951,7 @@ class BatchSim:
         decides exactly as computing it for every env would.
         """
         if self.n_moving:
-            clear = _clearance_many(self.pose[None, :, :2], self.seg_pad, circs)[0]
+            clear: F64 = _clearance_many(self.pose[None, :, :2], self.seg_pad, circs)[0]
             return np.flatnonzero(clear <= reach)
         xy = self.pose[:, :2]
         moved = xy - self._anchor_xy
@@ -1049,8 +1050,9 @@ def _edges_near(edges: F64, center: F64, radius: float) -> F64:
     ex, ey = edges[:, 2] - ax, edges[:, 3] - ay
     ll = np.maximum(ex * ex + ey * ey, 1e-18)
     u = np.clip(((center[0] - ax) * ex + (center[1] - ay) * ey) / ll, 0.0, 1.0)
-    d = np.hypot(center[0] - ax - u * ex, center[1] - ay - u * ey)
-    return edges[d <= radius]
+    d: F64 = np.hypot(center[0] - ax - u * ex, center[1] - ay - u * ey)
+    near: F64 = edges[d <= radius]
+    return near
 
 
 def config_replace(config: SimConfig, **changes: Any) -> SimConfig:

@@ -26,7 +26,7 @@ from mapless.sim.parallel import LocalPart, RemotePart
 RENDER_FPS = 5
 
 
-def _spaces(sim: BatchSim) -> tuple[spaces.Box, spaces.Box]:
+def _spaces(sim: BatchSim) -> tuple[spaces.Box[np.float32], spaces.Box[np.float32]]:
     low, high = sim.contract.state_bounds()
     obs = spaces.Box(low=low, high=high, shape=(STATE_DIM,), dtype=np.float32)
     act = spaces.Box(low=-1.0, high=1.0, shape=(ACTION_DIM,), dtype=np.float32)
@@ -108,9 +108,7 @@ class NavEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         return render_world(self.sim, 0)
 
 
-class NavVecEnv(
-    VectorEnv[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float32]]
-):
+class NavVecEnv(VectorEnv[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[Any]]):
     """N navigation worlds stepped in one numpy call (not N envs behind SyncVectorEnv).
 
     Autoreset is SAME_STEP: a finished env is reset inside the same ``step``; its returned
@@ -140,10 +138,11 @@ class NavVecEnv(
             raise SimError(f"num_workers must be in 1..num_envs, got {num_workers}")
         # env slices: this process steps the first, worker processes the others
         sizes = [len(a) for a in np.array_split(np.arange(self.num_envs), num_workers)]
-        self.parts: list[LocalPart | RemotePart] = [LocalPart(self.config, sizes[0])]
+        self._local = LocalPart(self.config, sizes[0])
+        self.parts: list[LocalPart | RemotePart] = [self._local]
         self.parts += [RemotePart(self.config, k) for k in sizes[1:]]
         self.offsets = np.cumsum([0, *sizes])
-        self.sim = self.parts[0].sim  # type: ignore[union-attr]
+        self.sim = self._local.sim
         self.render_mode = render_mode
         self.sim.record_trajectories = render_mode is not None
         self.single_observation_space, self.single_action_space = _spaces(self.sim)
@@ -201,7 +200,7 @@ class NavVecEnv(
         bounds = list(zip(self.offsets[:-1], self.offsets[1:], strict=True))
         for part, (lo, hi) in list(zip(self.parts, bounds, strict=True))[1:]:
             part.step_async(a[lo:hi])  # workers start first ...
-        outs = [self.parts[0].step(a[bounds[0][0] : bounds[0][1]])]  # ... while we step ours
+        outs = [self._local.step(a[bounds[0][0] : bounds[0][1]])]  # ... while we step ours
         outs += [part.step_wait() for part in self.parts[1:]]
         if len(outs) == 1:
             obs, reward, terminated, truncated, info, done, final_rows = outs[0]
@@ -221,12 +220,15 @@ class NavVecEnv(
             info["final_obs"] = final_obs
         return obs, reward, terminated, truncated, info
 
-    def render(self) -> npt.NDArray[np.uint8] | None:
+    def render(self) -> tuple[npt.NDArray[np.uint8], ...] | None:
+        """One RGB frame per env, as Gymnasium's vector API returns (needs num_workers=1)."""
         if self.render_mode != "rgb_array":
             return None
+        if len(self.parts) > 1:
+            raise SimError("render() draws the envs of this process only: use num_workers=1")
         from mapless.sim.render import render_world
 
-        return render_world(self.sim, 0)
+        return tuple(render_world(self.sim, i) for i in range(self.num_envs))
 
     def close_extras(self, **kwargs: Any) -> None:
         for part in self.parts:

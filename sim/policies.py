@@ -46,8 +46,8 @@ def goal_seeking_policy() -> Policy:
             1.0 - np.abs(bearing) / 2.0, 0.2, 1.0
         )
         actions = np.stack([speed - 0.5 * turn, speed + 0.5 * turn], axis=1)
-        out = np.clip(actions, -1.0, 1.0).astype(np.float32)
-        return out if np.ndim(obs) > 1 else out[0]
+        out: npt.NDArray[np.float32] = np.clip(actions, -1.0, 1.0).astype(np.float32)
+        return out if np.ndim(obs) > 1 else out.reshape(-1)
 
     return act
 

@@ -42,6 +42,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import try_shutdown as rclpy_try_shutdown
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64MultiArray, String
 
@@ -134,7 +135,7 @@ class RosEndpoint:
         self.node = Node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        reliable = QoSProfile(
+        reliable = QoSProfile(  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
             depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
         )
         t = self.topics
@@ -257,11 +258,12 @@ class RosEndpoint:
                 )
 
             if self.spin_until(answered, 0.05):
-                return next(
+                status: dict[str, Any] = next(
                     s
                     for _, s in reversed(self.statuses[start:])
                     if s["trigger"] == "scan" and s["scan_stamp"] == 0.0 and predicate(s)
                 )
+                return status
         return None
 
     # -- publishing
@@ -319,8 +321,8 @@ class RosEndpoint:
     def close(self) -> None:
         """Destroy the node and shut down this endpoint's ROS context."""
         self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        self.node.destroy_node()  # type: ignore[no-untyped-call]  # unannotated in rclpy
+        rclpy_try_shutdown(context=self.context)
 
     def __enter__(self) -> RosEndpoint:
         return self
@@ -575,7 +577,11 @@ def closed_loop(
                 index = next(
                     i for i, (_, s) in enumerate(ep.statuses) if s is status
                 )  # wheel messages are published 1:1 with statuses, in the same order
-                if not ep.spin_until(lambda index=index: len(ep.wheels) > index, 5.0):
+
+                def wheel_arrived(index: int = index) -> bool:
+                    return len(ep.wheels) > index
+
+                if not ep.spin_until(wheel_arrived, 5.0):
                     raise SimError(f"no wheel command for the scan stamped {stamp}")
                 wheels = np.asarray(ep.wheels[index][1], dtype=np.float64)
                 answers.append(status)

@@ -66,7 +66,10 @@ class SensorConfig:
 
     def beam_angles(self) -> npt.NDArray[np.float64]:
         """Beam angles in the sensor frame, (n_beams,)."""
-        return self.angle_min_rad + np.arange(self.n_beams) * self.angle_increment_rad
+        angles = np.arange(self.n_beams, dtype=np.float64)
+        angles *= self.angle_increment_rad
+        angles += self.angle_min_rad
+        return angles
 
     def replace(self, **changes: Any) -> SensorConfig:
         """A copy with some fields changed."""

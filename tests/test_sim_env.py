@@ -170,3 +170,12 @@ def test_worker_process_gives_identical_results() -> None:
         finally:
             venv.close()
     assert np.array_equal(out[1][0], out[2][0]) and out[1][1] == out[2][1]
+
+
+def test_vec_env_renders_one_frame_per_env() -> None:
+    env = make_vec_env("paper", num_envs=2, render_mode="rgb_array")
+    env.reset(seed=0)
+    frames = env.render()
+    assert frames is not None and len(frames) == 2
+    assert all(f.ndim == 3 and f.shape[2] == 3 and f.dtype == np.uint8 for f in frames)
+    env.close()

@@ -23,6 +23,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -273,13 +274,13 @@ def results_section(
         "| arch | seed | episodes to 80% | time to 80% (s) | final test acc | runs dir |",
         "|---|---|---|---|---|---|",
     ]
-    for r in sorted(runs, key=lambda r: (r.arch, r.seed)):
-        e = r.episodes_to_target
-        t = r.time_to_target
-        final = r.accuracies[-1] if r.accuracies else math.nan
+    for run in sorted(runs, key=lambda r: (r.arch, r.seed)):
+        e = run.episodes_to_target
+        t = run.time_to_target
+        final = run.accuracies[-1] if run.accuracies else math.nan
         lines.append(
-            f"| {r.arch} | {r.seed} | {'—' if math.isnan(e) else int(e)} | "
-            f"{'—' if math.isnan(t) else f'{t:.0f}'} | {final:.0%} | `{r.run_dir.name}` |"
+            f"| {run.arch} | {run.seed} | {'—' if math.isnan(e) else int(e)} | "
+            f"{'—' if math.isnan(t) else f'{t:.0f}'} | {final:.0%} | `{run.run_dir.name}` |"
         )
     lines += ["", settings.get("verdict", ""), END, ""]
     return "\n".join(lines)
@@ -318,11 +319,13 @@ def _compare(
     base: dict[str, tuple[float, float, int]], res: dict[str, tuple[float, float, int]], name: str
 ) -> str:
     parts = []
-    for key, what, better_low, fmt in (
+    # (column, what it measures, whether lower is better, how to print a difference)
+    rows: tuple[tuple[str, str, bool, Callable[[float], str]], ...] = (
         ("episodes_to_80", "episodes to 80%", True, lambda d: f"{d:.0f} episodes"),
         ("test_accuracy", "average test accuracy", False, lambda d: f"{d * 100:.1f} points"),
         ("reward_per_episode", "average reward", False, lambda d: f"{d:.2f}"),
-    ):
+    )
+    for key, what, better_low, fmt in rows:
         (mb, sb, nb), (mr, sr, nr) = base[key], res[key]
         if nb == 0 or nr == 0:
             parts.append(f"{what}: not comparable (a side never reached it)")

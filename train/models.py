@@ -177,7 +177,7 @@ class ResidualBlock(nn.Module):
         self.fc2 = _layer(width, width, 0.1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.fc2(self.act2(self.fc1(self.act1(x))))
+        y: torch.Tensor = self.fc2(self.act2(self.fc1(self.act1(x))))
         return x + y if self.skip else y
 
 
@@ -236,11 +236,13 @@ class ActorCritic(nn.Module):
 
     def get_value(self, obs: torch.Tensor) -> torch.Tensor:
         """State value V(obs), shape (B,)."""
-        return self.critic(self.obs_normalizer(obs)).squeeze(-1)
+        value: torch.Tensor = self.critic(self.obs_normalizer(obs))
+        return value.squeeze(-1)
 
     def action_mean(self, obs: torch.Tensor) -> torch.Tensor:
         """Mean of the (unclipped) Gaussian, shape (B, action_dim)."""
-        return self.actor(self.obs_normalizer(obs))
+        mean: torch.Tensor = self.actor(self.obs_normalizer(obs))
+        return mean
 
     def distribution(self, obs: torch.Tensor) -> Normal:
         mean = self.action_mean(obs)
@@ -256,10 +258,11 @@ class ActorCritic(nn.Module):
         :func:`clip_action` of it. logprob and entropy are summed over action dimensions.
         """
         dist = self.distribution(obs)
+        # torch.distributions leaves these unannotated
         if action is None:
-            action = dist.sample()
-        logprob = dist.log_prob(action).sum(-1)
-        entropy = dist.entropy().sum(-1)
+            action = dist.sample()  # type: ignore[no-untyped-call]
+        logprob = dist.log_prob(action).sum(-1)  # type: ignore[no-untyped-call]
+        entropy = dist.entropy().sum(-1)  # type: ignore[no-untyped-call]
         return action, logprob, entropy, self.get_value(obs)
 
     @torch.no_grad()
@@ -299,7 +302,8 @@ class ActorCritic(nn.Module):
 def clip_action(action: torch.Tensor | np.ndarray) -> np.ndarray:
     """What the environment receives for a raw Gaussian sample: clip to [−1, 1], float32."""
     a = action.detach().cpu().numpy() if isinstance(action, torch.Tensor) else np.asarray(action)
-    return np.clip(a, -1.0, 1.0).astype(np.float32)
+    clipped: np.ndarray = np.clip(a, -1.0, 1.0).astype(np.float32)
+    return clipped
 
 
 __all__ = [

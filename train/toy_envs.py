@@ -10,7 +10,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -19,7 +19,7 @@ import numpy as np
 class PointGoalEnv(gym.Env[np.ndarray, np.ndarray]):
     """1-D point-to-goal with a time limit (terminated = goal reached, truncated = time)."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata = {"render_modes": []}  # noqa: RUF012
 
     def __init__(self, max_steps: int = 40) -> None:
         self.max_steps = max_steps
@@ -55,7 +55,7 @@ class PointGoalEnv(gym.Env[np.ndarray, np.ndarray]):
 class CounterEnv(gym.Env[np.ndarray, np.ndarray]):
     """Observation = step index; reward 1; truncation at ``length`` or termination."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata = {"render_modes": []}  # noqa: RUF012
 
     def __init__(self, length: int = 3, terminate_at: int | None = None) -> None:
         self.length = length

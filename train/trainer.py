@@ -392,10 +392,10 @@ class Trainer:
             self.env.close()
             self.eval_env.close()
         final = self.final_evaluation() if config.final_eval_episodes > 0 else None
-        result = self.result(final)
-        write_json(result.to_dict(), self.run_dir / "summary.json")
+        summary = self.result(final)
+        write_json(summary.to_dict(), self.run_dir / "summary.json")
         self.logger.close()
-        return result
+        return summary
 
     def final_evaluation(self) -> dict[str, Any]:
         """Held-out evaluation of the best policy; written to ``final_eval.json``."""
