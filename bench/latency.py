@@ -65,6 +65,7 @@ from mapless.runtime.contract import (
 )
 from mapless.runtime.controller import Controller, ControllerConfig, ControllerState
 from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.stats import percentiles
 
 logger = logging.getLogger(__name__)
 
@@ -115,20 +116,9 @@ _BOOT = (
 
 def stats_us(samples_ns: npt.ArrayLike) -> dict[str, float]:
     """p50, p90, p99, p99.9, max and mean (µs) of timings in nanoseconds."""
-    ns = np.asarray(samples_ns, dtype=np.float64)
-    if ns.size == 0:
+    if np.size(samples_ns) == 0:
         raise MaplessRuntimeError("no timing samples to summarize")
-    us = ns / 1000.0
-    q = np.percentile(us, [50.0, 90.0, 99.0, 99.9])
-    return {
-        "n": int(us.size),
-        "p50": round(float(q[0]), 3),
-        "p90": round(float(q[1]), 3),
-        "p99": round(float(q[2]), 3),
-        "p99_9": round(float(q[3]), 3),
-        "max": round(float(us.max()), 3),
-        "mean": round(float(us.mean()), 3),
-    }
+    return percentiles(samples_ns, (50.0, 90.0, 99.0, 99.9), scale=1e-3, digits=3)
 
 
 # --------------------------------------------------------------------------- inputs
@@ -976,7 +966,8 @@ def plot_histogram(report: dict[str, Any], path: Path) -> Path | None:
     bins = np.geomspace(max(low * 0.9, 1.0), max(high * 1.1, 100.0), 160)
     for name in order:
         us = samples[name] / 1000.0
-        p50, p99 = (float(v) for v in np.percentile(us, [50, 99]))
+        p = percentiles(us, (50, 99))
+        p50, p99 = p["p50"], p["p99"]
         ax.hist(
             us,
             bins=bins.tolist(),

@@ -34,12 +34,17 @@ import torch
 
 from mapless.runtime import onnx_policy as op
 from mapless.runtime.contract import ACTION_DIM, CONTRACT_VERSION, STATE_DIM, Contract
+from mapless.runtime.stats import percentiles
 from mapless.train.models import ActorCritic, ModelConfig
 
 logger = logging.getLogger(__name__)
 
 #: What synthetic policies say they are, in their metadata and in benchmark reports.
 SYNTHETIC_NOTE = "synthetic: real architecture, random weights (for latency measurement only)"
+
+
+#: The percentiles reported for both runtimes.
+US_QUANTILES = (50.0, 90.0, 99.0, 99.9)
 
 
 def _to_onnx_bytes(module: torch.nn.Module, arch: str) -> tuple[bytes, str]:
@@ -126,20 +131,6 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def _stats_us(samples_ns: np.ndarray) -> dict[str, float]:
-    us = samples_ns / 1000.0
-    q = np.percentile(us, [50, 90, 99, 99.9])
-    return {
-        "n": int(us.size),
-        "p50": float(q[0]),
-        "p90": float(q[1]),
-        "p99": float(q[2]),
-        "p99_9": float(q[3]),
-        "max": float(us.max()),
-        "mean": float(us.mean()),
-    }
-
-
 def eager_vs_onnx(
     onnx_path: str | os.PathLike[str],
     checkpoint: str | os.PathLike[str] | None = None,
@@ -215,8 +206,8 @@ def eager_vs_onnx(
             done += n
     if tmpdir is not None:
         tmpdir.cleanup()
-    torch_stats = _stats_us(torch_ns)
-    onnx_stats = _stats_us(onnx_ns)
+    torch_stats = percentiles(torch_ns, US_QUANTILES, scale=1e-3)  # ns -> µs
+    onnx_stats = percentiles(onnx_ns, US_QUANTILES, scale=1e-3)
     return {
         "source": source,
         "arch": _arch_of(policy.metadata) if checkpoint is None else model.arch,

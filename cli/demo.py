@@ -27,7 +27,6 @@ logger = logging.getLogger(__name__)
 
 PRETRAINED_DIR = REPO_ROOT / "train" / "pretrained"
 EXAMPLE_BAG = REPO_ROOT / "tests" / "fixtures" / "example_bag"
-SHARED_BAGS = REPO_ROOT.parent / "shared" / "data" / "bags"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-import tempfile
 import time
 import warnings
 from collections.abc import Iterator, Mapping, Sequence
@@ -39,6 +38,7 @@ from mapless.export.parity import (
 )
 from mapless.export.sources import SOURCES, collect_sources
 from mapless.runtime import onnx_policy as op
+from mapless.runtime.atomic import atomic_write
 from mapless.runtime.contract import STATE_DIM, Contract
 from mapless.runtime.errors import MaplessError
 
@@ -153,26 +153,6 @@ def count_parameters(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
-def _write_bytes(path: Path, data: bytes) -> None:
-    with open(path, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-
-
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def verify_file(
     path: Path,
     module: nn.Module,
@@ -235,13 +215,11 @@ def export_module(
         "See metadata_props (mapless.*) and docs/export.md."
     )
     check_model(model, str(target))
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        _write_bytes(tmp, model.SerializeToString())
+    with atomic_write(target) as fh:
+        fh.write(model.SerializeToString())
+        fh.flush()  # verify_file reads the temporary file back by name
         try:
-            parity = verify_file(tmp, module, contract, **verify)
+            parity = verify_file(Path(fh.name), module, contract, **verify)
         except MaplessError as exc:
             raise ExportError(f"{target}: the exported file failed to load: {exc}") from None
         if not parity.passed:
@@ -250,13 +228,9 @@ def export_module(
             )
         md.set_metadata(model, {op.KEY_PARITY: md.canonical_json(parity.to_dict())})
         data = model.SerializeToString()
-        _write_bytes(tmp, data)
-        os.replace(tmp, target)
-        _fsync_dir(target.parent)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        raise
+        fh.seek(0)
+        fh.truncate()
+        fh.write(data)
     return md.get_metadata(model), parity, len(data)
 
 

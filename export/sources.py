@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,8 +33,8 @@ from mapless.runtime.contract import (
     build_states,
     compute_sectors,
 )
+from mapless.runtime.data import shared_data_root
 from mapless.runtime.errors import MaplessError
-from mapless.runtime.version import REPO_ROOT
 
 logger = logging.getLogger(__name__)
 
@@ -88,10 +87,8 @@ def random_states(contract: Contract, n: int, seed: int = 0) -> StateSource:
 
 
 def default_bags_dir() -> Path:
-    """``$MAPLESS_SHARED_DATA/bags``, else ``../shared/data/bags`` next to the repository."""
-    env = os.environ.get("MAPLESS_SHARED_DATA")
-    base = Path(env) if env else REPO_ROOT.parent / "shared" / "data"
-    return base / "bags"
+    """``bags`` in the shared data folder (:func:`~mapless.runtime.data.shared_data_root`)."""
+    return shared_data_root() / "bags"
 
 
 def find_bags(root: Path) -> list[Path]:
@@ -169,7 +166,10 @@ def bag_states(
     Skipped (with the reason) when there are no bags or rosbags is not installed.
     """
     if bags is None:
-        root = default_bags_dir()
+        try:
+            root = default_bags_dir()
+        except MaplessError as exc:
+            return _skipped("bags", f"no recorded bags on this machine ({exc})")
         if not root.exists():
             return _skipped("bags", f"no recorded bags on this machine ({root} does not exist)")
         bags = find_bags(root)

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from mapless.sim.errors import SimError
+from mapless.sim.outcomes import Outcome
 from mapless.sim.scenarios import SCENARIOS
 
 log = logging.getLogger(__name__)
@@ -80,7 +81,7 @@ def render_episode(
         "out": str(out),
         "scenario": scenario,
         "policy": policy,
-        "outcome": ("running", "goal", "collision", "timeout")[int(info["episode_outcome"])],
+        "outcome": Outcome.label_of(info["episode_outcome"]),
         "steps": int(info["episode_length"]),
         "return": round(float(total), 3),
         "frames": len(frames),

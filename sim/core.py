@@ -50,6 +50,7 @@ from mapless.sim.config import SimConfig
 from mapless.sim.errors import SimError
 from mapless.sim.layout import Layout
 from mapless.sim.noise import StepNoise, normal, uniform
+from mapless.sim.outcomes import Outcome
 from mapless.sim.raycast import cast_rays_padded
 from mapless.sim.rewards import RewardInputs, get_reward
 from mapless.sim.sampling import GoalSpec, StartGoalSampler, line_of_sight
@@ -69,9 +70,6 @@ F64 = npt.NDArray[np.float64]
 AnyFloat = npt.NDArray[np.floating[Any]]
 I64 = npt.NDArray[np.int64]
 Bool = npt.NDArray[np.bool_]
-
-OUTCOME_RUNNING, OUTCOME_GOAL, OUTCOME_COLLISION, OUTCOME_TIMEOUT = 0, 1, 2, 3
-OUTCOME_NAMES = ("running", "goal", "collision", "timeout")
 
 #: Worlds with more edges than this raycast only those near the robot.
 CROP_EDGE_COUNT = 400
@@ -928,9 +926,9 @@ class BatchSim:
         self.ep_return += reward
         obs = self.observations(all_envs)
         outcome = np.zeros(n, dtype=np.int64)
-        outcome[reached] = OUTCOME_GOAL
-        outcome[collided] = OUTCOME_COLLISION
-        outcome[timed_out] = OUTCOME_TIMEOUT
+        outcome[reached] = Outcome.GOAL
+        outcome[collided] = Outcome.COLLISION
+        outcome[timed_out] = Outcome.TIMEOUT
         info = {
             "episode_outcome": outcome,
             "episode_return": self.ep_return.copy(),

@@ -47,7 +47,9 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64MultiArray, String
 
 from mapless.runtime.contract import wheel_radps_to_actions
+from mapless.runtime.stats import percentiles
 from mapless.sim.errors import SimError
+from mapless.sim.outcomes import Outcome
 
 logger = logging.getLogger(__name__)
 
@@ -426,9 +428,6 @@ class NodeProcess:
         self.stop()
 
 
-OUTCOMES = {0: "running", 1: "goal", 2: "collision", 3: "timeout"}
-
-
 @dataclass
 class ClosedLoopResult:
     """Outcome of :func:`run_closed_loop` (the dict of :meth:`as_dict` is what it returns).
@@ -481,15 +480,7 @@ class ClosedLoopResult:
 
 
 def _stats(values: Sequence[float]) -> dict[str, float]:
-    if not values:
-        return {}
-    a = np.asarray(values, dtype=np.float64)
-    return {
-        "p50": float(np.percentile(a, 50)),
-        "p99": float(np.percentile(a, 99)),
-        "max": float(a.max()),
-        "n": float(a.size),
-    }
+    return percentiles(values, (50, 99)) if values else {}
 
 
 def closed_loop(
@@ -592,7 +583,7 @@ def closed_loop(
                 steps += 1
                 distance = float(info["goal_distance"])
                 if terminated or truncated:
-                    outcome = OUTCOMES.get(int(info["episode_outcome"]), "unknown")
+                    outcome = Outcome.label_of(info["episode_outcome"])
                     break
             wall = time.monotonic() - t0
             n_before = len(ep.commands)
@@ -725,7 +716,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 __all__ = [
     "LOCALHOST_ENV",
-    "OUTCOMES",
     "ClosedLoopResult",
     "NodeProcess",
     "RosEndpoint",

@@ -7,30 +7,27 @@ from pathlib import Path
 
 import pytest
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-SHARED_DATA = Path(os.environ.get("MAPLESS_SHARED_DATA", REPO_ROOT.parent / "shared" / "data"))
+from mapless.runtime.data import SHARED_BAGS, SHARED_MAPS, find_shared_data, shared_data_root
+from mapless.runtime.errors import MaplessRuntimeError
 
-BAGS = {
-    "neato": SHARED_DATA / "bags" / "neato-real-comprobo24" / "obstacle-avoider",
-    "tb3": SHARED_DATA / "bags" / "tb3-gazebo-walker" / "walker_bag",
-    "hokuyo": SHARED_DATA
-    / "bags"
-    / "hokuyo-real-leg-tracker"
-    / "demo_stationary_simple_environment.bag",
-}
-MAPS = {
-    "turtlebot3_world": SHARED_DATA / "maps" / "turtlebot3_world" / "map.yaml",
-    "depot": SHARED_DATA / "maps" / "nav2" / "depot.yaml",
-    "warehouse": SHARED_DATA / "maps" / "nav2" / "warehouse.yaml",
-    "willow_garage": SHARED_DATA / "maps" / "willow_garage" / "willow-2010-02-18-0.10.yaml",
-}
+REPO_ROOT = Path(__file__).resolve().parent.parent
+#: The shared data folder (mapless.runtime.data's lookup), None when this machine has none.
+SHARED_DATA = find_shared_data()
+_ROOT = SHARED_DATA if SHARED_DATA is not None else Path("<no shared data>")
+
+BAGS = {name: _ROOT / relative for name, relative in SHARED_BAGS.items()}
+MAPS = {name: _ROOT / relative for name, relative in SHARED_MAPS.items()}
 
 
 def require_shared(path: Path) -> Path:
     """Return a shared-data path; fail under CI=true when it is missing, skip elsewhere."""
     if path.exists():
         return path
-    message = f"shared data file {path} is missing (expected ../shared/data next to the repo)"
+    try:
+        shared_data_root()
+        message = f"shared data file {path} is missing"
+    except MaplessRuntimeError as exc:
+        message = str(exc)
     if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
         pytest.fail(message)
     pytest.skip(message)

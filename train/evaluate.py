@@ -21,15 +21,11 @@ import numpy.typing as npt
 import torch
 
 from mapless.runtime.contract import Contract
+from mapless.runtime.data import SHARED_MAPS, existing_shared
+from mapless.sim.outcomes import Outcome
 from mapless.train.errors import TrainError
 from mapless.train.models import ActorCritic
-from mapless.train.ppo import (
-    OUTCOME_COLLISION,
-    OUTCOME_GOAL,
-    OUTCOME_TIMEOUT,
-    autoreset_mode,
-    episode_outcome,
-)
+from mapless.train.ppo import autoreset_mode, episode_outcome
 
 log = logging.getLogger(__name__)
 
@@ -76,9 +72,9 @@ class EvalResult:
         o = np.asarray(outcomes)
         return cls(
             episodes=n,
-            success_rate=float(np.mean(o == OUTCOME_GOAL)),
-            collision_rate=float(np.mean(o == OUTCOME_COLLISION)),
-            timeout_rate=float(np.mean(o == OUTCOME_TIMEOUT)),
+            success_rate=float(np.mean(o == Outcome.GOAL)),
+            collision_rate=float(np.mean(o == Outcome.COLLISION)),
+            timeout_rate=float(np.mean(o == Outcome.TIMEOUT)),
             mean_steps=float(np.mean(lengths)),
             mean_return=float(np.mean(returns)),
             seed=seed,
@@ -187,20 +183,9 @@ def load_policy(
 
 
 def shared_maps() -> dict[str, Path]:
-    """The real map_server maps in ``../shared/data/maps`` (or ``$MAPLESS_SHARED_DATA``) that
-    exist on this machine, by name."""
-    import os
-
-    from mapless.runtime.version import REPO_ROOT
-
-    root = Path(os.environ.get("MAPLESS_SHARED_DATA", REPO_ROOT.parent / "shared" / "data"))
-    candidates = {
-        "turtlebot3_world": root / "maps" / "turtlebot3_world" / "map.yaml",
-        "depot": root / "maps" / "nav2" / "depot.yaml",
-        "warehouse": root / "maps" / "nav2" / "warehouse.yaml",
-        "willow_garage": root / "maps" / "willow_garage" / "willow-2010-02-18-0.10.yaml",
-    }
-    return {name: path for name, path in candidates.items() if path.is_file()}
+    """The real map_server maps in the shared data (:mod:`mapless.runtime.data`) that exist on
+    this machine, by name."""
+    return existing_shared(SHARED_MAPS)
 
 
 def heldout_evaluation(

@@ -33,6 +33,7 @@ import numpy.typing as npt
 import torch
 from torch import nn
 
+from mapless.sim.outcomes import Outcome
 from mapless.train.errors import TrainError
 from mapless.train.models import ActorCritic, clip_action
 
@@ -264,12 +265,7 @@ class EpisodeRecord:
     env_index: int
     episode_return: float
     length: int
-    outcome: int  # 0 unknown/running, 1 goal, 2 collision, 3 timeout (mapless.sim codes)
-
-
-OUTCOME_GOAL = 1
-OUTCOME_COLLISION = 2
-OUTCOME_TIMEOUT = 3
+    outcome: int  # a mapless.sim Outcome code (RUNNING when the env does not say)
 
 
 @dataclass
@@ -334,9 +330,9 @@ def episode_outcome(infos: dict[str, Any], i: int, mode: str, terminated: bool) 
     success = _info_value(infos, "is_success", i, mode)
     if success is not None:
         if bool(success):
-            return OUTCOME_GOAL
-        return OUTCOME_COLLISION if terminated else OUTCOME_TIMEOUT
-    return 0
+            return Outcome.GOAL
+        return Outcome.COLLISION if terminated else Outcome.TIMEOUT
+    return Outcome.RUNNING
 
 
 @torch.no_grad()
@@ -495,9 +491,6 @@ def ppo_update(
 
 __all__ = [
     "NEXT_STEP",
-    "OUTCOME_COLLISION",
-    "OUTCOME_GOAL",
-    "OUTCOME_TIMEOUT",
     "SAME_STEP",
     "EpisodeRecord",
     "PPOConfig",

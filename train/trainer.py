@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mapless.sim.outcomes import Outcome
 from mapless.train.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
 from mapless.train.config import TrainConfig
 from mapless.train.envs import make_vec_env
@@ -32,7 +33,6 @@ from mapless.train.evaluate import EvalResult, evaluate, torch_policy, write_jso
 from mapless.train.logger import TrainLogger
 from mapless.train.models import ActorCritic
 from mapless.train.ppo import (
-    OUTCOME_GOAL,
     RolloutBuffer,
     RolloutState,
     annealed_learning_rate,
@@ -281,7 +281,7 @@ class Trainer:
         p.train_time_s += t2 - t0
         for ep in self.rollout.episodes:
             p.episodes += 1
-            success = ep.outcome == OUTCOME_GOAL
+            success = ep.outcome == Outcome.GOAL
             p.successes += int(success)
             self.recent_returns.append(ep.episode_return)
             self.recent_success.append(float(success))

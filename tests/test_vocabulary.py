@@ -1,0 +1,191 @@
+"""The shared vocabulary: one home each for percentiles, outcomes, the data root and atomic
+writes (issue 11 item 3). Golden values and properties; stdlib + numpy only, well under 10 s."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mapless.runtime import data
+from mapless.runtime.atomic import atomic_write
+from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.stats import empty_percentiles, percentile_key, percentiles
+from mapless.sim.outcomes import Outcome
+
+# ----------------------------------------------------------------------------- percentiles
+
+
+def test_percentiles_golden() -> None:
+    s = percentiles(np.arange(1, 1001) * 1000, (50, 90, 99, 99.9), scale=1e-3)  # 1..1000 µs
+    assert list(s) == ["n", "mean", "p50", "p90", "p99", "p99_9", "max"]
+    assert s["n"] == 1000 and isinstance(s["n"], int)
+    assert s["p50"] == pytest.approx(500.5) and s["p90"] == pytest.approx(900.1)
+    assert s["p99"] == pytest.approx(990.01) and s["p99_9"] == pytest.approx(999.001)
+    assert s["max"] == pytest.approx(1000.0) and s["mean"] == pytest.approx(500.5)
+    assert percentiles([1.0, 2.0, 3.0, 4.0, 100.0]) == pytest.approx(
+        {"n": 5, "mean": 22.0, "p50": 3.0, "p90": 61.6, "p99": 96.16, "max": 100.0}
+    )
+
+
+def test_percentiles_rounding_and_empty() -> None:
+    assert percentiles([1.23456, 2.0], (50,), digits=2) == {
+        "n": 2,
+        "mean": 1.62,
+        "p50": 1.62,
+        "max": 2.0,
+    }
+    with pytest.raises(MaplessRuntimeError, match="no samples"):
+        percentiles([])
+    assert empty_percentiles((50, 99.9)) == {
+        "n": 0,
+        "mean": None,
+        "p50": None,
+        "p99_9": None,
+        "max": None,
+    }
+
+
+def test_percentile_keys() -> None:
+    assert [percentile_key(q) for q in (0, 50, 99, 99.9, 100)] == [
+        "p0",
+        "p50",
+        "p99",
+        "p99_9",
+        "p100",
+    ]
+    for bad in (-1.0, 100.5):
+        with pytest.raises(ValueError, match=r"\[0, 100\]"):
+            percentile_key(bad)
+
+
+def test_a_nan_sample_is_not_hidden() -> None:
+    assert np.isnan(percentiles([1.0, np.nan, 3.0])["p50"])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(min_value=-1e6, max_value=1e6, allow_nan=False), min_size=1, max_size=50))
+def test_percentiles_are_ordered_and_bounded(values: list[float]) -> None:
+    s = percentiles(values, (0, 50, 90, 99, 100))
+    lo, hi = min(values), max(values)
+    ordered = [s["p0"], s["p50"], s["p90"], s["p99"], s["p100"]]
+    assert ordered == sorted(ordered)
+    assert s["p0"] == pytest.approx(lo) and s["p100"] == pytest.approx(hi) == s["max"]
+    assert lo - 1e-6 <= s["mean"] <= hi + 1e-6 and s["n"] == len(values)
+
+
+# ----------------------------------------------------------------------------- outcomes
+
+
+def test_outcome_codes_and_labels() -> None:
+    assert [(int(o), o.label) for o in Outcome] == [
+        (0, "running"),
+        (1, "goal"),
+        (2, "collision"),
+        (3, "timeout"),
+    ]
+    assert Outcome.label_of(np.int64(2)) == "collision" and Outcome.label_of(9) == "unknown"
+    codes = np.array([1, 2, 1, 3])
+    assert (codes == Outcome.GOAL).tolist() == [True, False, True, False]
+
+
+def test_the_simulator_reports_outcomes_with_the_enum() -> None:
+    from mapless.sim.env import make_vec_env
+
+    env = make_vec_env("easy", num_envs=4, max_steps=3)
+    env.reset(seed=0)
+    seen: set[int] = set()
+    for _ in range(4):
+        _, _, terminated, truncated, info = env.step(np.zeros((4, 2), np.float32))
+        codes = info["episode_outcome"]
+        seen |= set(codes.tolist())
+        assert np.all((codes == Outcome.TIMEOUT) == (truncated & ~terminated))
+    env.close()
+    assert Outcome.TIMEOUT in seen and seen <= {int(o) for o in Outcome}
+
+
+# ----------------------------------------------------------------------------- data root
+
+
+def test_data_root_prefers_the_environment_variable(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv(data.ENV_VAR, str(tmp_path))
+    assert data.find_shared_data() == tmp_path and data.shared_data_root() == tmp_path
+    (tmp_path / "maps" / "nav2").mkdir(parents=True)
+    (tmp_path / "maps" / "nav2" / "depot.yaml").write_text("image: depot.pgm\n")
+    assert data.existing_shared(data.SHARED_MAPS) == {
+        "depot": tmp_path / "maps" / "nav2" / "depot.yaml"
+    }
+    assert data.existing_shared(data.SHARED_BAGS) == {}
+
+
+def test_a_wrong_environment_variable_is_an_error_not_a_fallback(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    missing = tmp_path / "nowhere"
+    monkeypatch.setenv(data.ENV_VAR, str(missing))
+    assert data.find_shared_data() is None and data.existing_shared(data.SHARED_BAGS) == {}
+    with pytest.raises(MaplessRuntimeError, match=r"MAPLESS_SHARED_DATA is '.*nowhere'"):
+        data.shared_data_root()
+
+
+def test_data_root_falls_back_to_the_checkout(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(data.ENV_VAR, raising=False)
+    checkout = data.checkout_root()
+    assert checkout is not None and (checkout / "runtime" / "data.py").is_file()
+    beside = checkout.parent / "shared" / "data"
+    if beside.is_dir():
+        assert data.shared_data_root() == beside
+    else:
+        with pytest.raises(MaplessRuntimeError, match="beside the checkout"):
+            data.shared_data_root()
+
+
+def test_an_installed_package_without_the_variable_names_both(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.delenv(data.ENV_VAR, raising=False)
+    monkeypatch.setattr(data, "checkout_root", lambda: None)
+    assert data.find_shared_data() is None
+    with pytest.raises(MaplessRuntimeError) as err:
+        data.shared_data_root()
+    assert "MAPLESS_SHARED_DATA is not set" in str(err.value)
+    assert "not run from a checkout" in str(err.value)
+
+
+# ----------------------------------------------------------------------------- atomic writes
+
+
+def test_atomic_write_replaces_the_file_with_the_usual_mode(tmp_path: Path) -> None:
+    target = tmp_path / "sub" / "policy.onnx"
+    with atomic_write(target) as fh:
+        fh.write(b"first")
+        fh.flush()
+        assert Path(fh.name).parent == target.parent and Path(fh.name).read_bytes() == b"first"
+        assert not target.exists()  # nothing under the final name before the exit
+    assert target.read_bytes() == b"first"
+    with atomic_write(target) as fh:
+        fh.write(b"second, longer")
+        fh.seek(0)
+        fh.truncate()
+        fh.write(b"2nd")
+    assert target.read_bytes() == b"2nd"
+    mask = os.umask(0)
+    os.umask(mask)
+    assert target.stat().st_mode & 0o777 == 0o666 & ~mask
+    assert sorted(p.name for p in target.parent.iterdir()) == ["policy.onnx"]
+
+
+def test_atomic_write_leaves_the_old_file_after_an_error(tmp_path: Path) -> None:
+    target = tmp_path / "checkpoint.pt"
+    target.write_bytes(b"old")
+    with pytest.raises(RuntimeError, match="boom"), atomic_write(target) as fh:
+        fh.write(b"half")
+        raise RuntimeError("boom")
+    assert target.read_bytes() == b"old"
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]  # no temporary left
