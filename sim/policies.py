@@ -65,21 +65,41 @@ def load_policy(spec: str, seed: int = 0, contract: Contract | None = None) -> P
         )
     if not path.is_file():
         raise SimError(f"policy file {str(path)!r} does not exist")
-    try:
-        from mapless.train.evaluate import load_policy as train_load_policy
-    except ImportError as exc:
-        if path.suffix == ".onnx":
-            try:
-                from mapless.runtime.onnx_policy import OnnxPolicy
-            except ImportError as exc2:
-                raise SimError(
-                    f"cannot run {path}: mapless.runtime.onnx_policy is not available ({exc2})"
-                ) from exc2
-            onnx = OnnxPolicy(path, contract=contract)
-            return lambda obs: np.asarray(onnx.act(np.asarray(obs, np.float32)), np.float32)
-        raise SimError(
-            f"cannot run checkpoint {path}: mapless.train is not available ({exc}); install "
-            "mapless[train] or export it to ONNX"
-        ) from exc
-    policy, _meta = train_load_policy(path, contract=contract)
-    return policy
+    loader = checkpoint_loader(path.suffix)
+    if loader is not None:
+        policy, _meta = loader(path, contract=contract)
+        return policy
+    if path.suffix == ".onnx":
+        try:
+            from mapless.runtime.onnx_policy import OnnxPolicy
+        except ImportError as exc:
+            raise SimError(
+                f"cannot run {path}: mapless.runtime.onnx_policy is not available ({exc})"
+            ) from exc
+        onnx = OnnxPolicy(path, contract=contract)
+        return lambda obs: np.asarray(onnx.act(np.asarray(obs, np.float32)), np.float32)
+    raise SimError(
+        f"cannot run checkpoint {path}: loading a .pt needs mapless[train] (torch); install it "
+        "or export the checkpoint to ONNX"
+    )
+
+
+#: Entry-point group through which a higher layer offers policy loaders by file suffix.
+#: mapless.train registers ``.pt`` and ``.onnx`` (pyproject.toml); sim never imports train.
+POLICY_LOADERS = "mapless.policy_loaders"
+
+
+def checkpoint_loader(
+    suffix: str,
+) -> Callable[..., tuple[Policy, dict[str, object]]] | None:
+    """The loader registered for ``suffix`` (e.g. ``.pt``), or None if none is installed or
+    its package cannot be imported here (e.g. torch is missing)."""
+    from importlib.metadata import entry_points
+
+    for entry in entry_points(group=POLICY_LOADERS, name=suffix):
+        try:
+            loaded: Callable[..., tuple[Policy, dict[str, object]]] = entry.load()
+        except ImportError:
+            return None
+        return loaded
+    return None

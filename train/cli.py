@@ -57,3 +57,27 @@ def run(args: argparse.Namespace) -> int:
         }
     print(json.dumps(summary, indent=2))
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m mapless.train.cli``: what ``mapless train`` runs, for child processes of
+    train/ (the experiment runner), which may not launch the higher-layer ``mapless.cli``."""
+    import sys
+
+    from mapless.runtime.errors import MaplessError
+
+    parser = argparse.ArgumentParser(prog="mapless train", description=__doc__)
+    configure(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    try:
+        return run(args)
+    except MaplessError as exc:
+        sys.stderr.write(f"mapless train: error: {exc}\n")
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -348,7 +348,7 @@ def _compare(
 
 def run_command(arch: str, seed: int, run_dir: Path, args: argparse.Namespace) -> list[str]:
     cmd = [
-        sys.executable, "-m", "mapless.cli", "train",
+        sys.executable, "-m", "mapless.train.cli",
         "--scenario", args.scenario, "--arch", arch, "--seed", str(seed),
         "--run-dir", str(run_dir), "--total-steps", str(args.total_steps),
         "--time-budget-s", str(args.time_budget), "--eval-every", str(args.eval_every),
