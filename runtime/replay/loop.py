@@ -1,0 +1,238 @@
+"""The replay loop: one pass over a bag's messages, in recording order, through the controller.
+
+Scans of one geometry are collected and go to
+:meth:`~mapless.runtime.controller.Controller.on_scan_batch` together, each with the latest
+odometry recorded before it (which gives exactly what one ``on_scan`` per scan gives, faster).
+Odometry updates the pose, recorded commands are kept for the comparison with the policy's,
+and with an output bag every message read plus the policy's commands are written to it, in
+recording order.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mapless.runtime.controller import BatchResult, Controller
+from mapless.runtime.replay.bag import BagTopics, write_error, writer_errors
+from mapless.runtime.replay.cdr import (
+    decode_odom_pose,
+    decode_scan,
+    decode_twist,
+    header_stamp_s,
+    odom_pose,
+    twist_of,
+)
+from mapless.runtime.replay.messages import LASER_SCAN, ODOMETRY, TF_MESSAGE, TF_TOPICS, TWIST
+from mapless.runtime.replay.output_bag import OutputBag
+from mapless.runtime.replay.table import StepTable
+
+logger = logging.getLogger(__name__)
+
+#: Consecutive scans of one geometry go to the controller in batches of at most this many.
+REPLAY_BATCH = 1024
+#: Long replays log their progress this often (seconds).
+PROGRESS_EVERY_S = 10.0
+
+Pose = tuple[float, float, float]
+_NO_POSE: Pose = (math.nan, math.nan, math.nan)
+
+
+class ReplayLoop:
+    """Feeds one open bag's scan, odometry and command messages to a controller.
+
+    After :meth:`run`, ``table`` holds one row per decoded scan, ``cmd_ns``/``cmd_values`` the
+    recorded commands, and the counters what was read, skipped or undecodable.
+
+    Args:
+        reader: an open rosbags AnyReader.
+        topics: the topics chosen with :func:`~mapless.runtime.replay.bag.select_topics`.
+        controller: the controller, with its goal set.
+        out_bag: the output bag to write, or None.
+        have_odom: whether the bag's odometry is used; without it the robot stands still at
+            the origin with always-fresh odometry.
+        out_dir: where outputs are written (named in write errors).
+        label: the bag's name in progress messages.
+    """
+
+    def __init__(
+        self,
+        reader: Any,
+        topics: BagTopics,
+        controller: Controller,
+        out_bag: OutputBag | None,
+        have_odom: bool,
+        out_dir: Path,
+        label: str,
+    ) -> None:
+        self.reader = reader
+        self.topics = topics
+        self.controller = controller
+        self.out_bag = out_bag
+        self.have_odom = have_odom
+        self.out_dir = out_dir
+        self.label = label
+        self.total = topics.scan.count
+        self.table = StepTable(capacity=max(16, self.total))
+        self.odom_count = 0
+        self.bad_odom = 0
+        self.undecodable: dict[str, int] = {}
+        self.cmd_ns: list[int] = []
+        self.cmd_values: list[tuple[float, float]] = []
+        self._ros1 = not reader.is2
+        self._cmd_type = topics.cmd.msgtype if topics.cmd is not None else TWIST
+        self._write_errors: tuple[type[BaseException], ...] = (OSError, *writer_errors())
+        # The latest finite odometry, as the controller keeps it.
+        self._pose: Pose = _NO_POSE
+        self._pose_s = math.nan
+        # Scans of one geometry wait here and go to the controller as one batch:
+        # (t_ns, header stamp, scan, pose, pose time).
+        self._pending: list[tuple[int, float, Any, Pose, float]] = []
+        self._pending_key: tuple[Any, ...] | None = None
+        # Messages for the output bag since the last flush: (connection, t_ns, raw, row in
+        # the pending batch or -1 for a message that is not a scan).
+        self._outbox: list[tuple[Any, int, Any, int]] = []
+        self._next_log = time.perf_counter() + PROGRESS_EVERY_S
+
+    def connections(self) -> list[Any]:
+        """The reader's connections that the loop reads."""
+        topics = self.topics
+        wanted = {topics.scan.name: LASER_SCAN}
+        if topics.odom is not None:
+            wanted[topics.odom.name] = ODOMETRY
+        if topics.cmd is not None:
+            wanted[topics.cmd.name] = topics.cmd.msgtype
+        if self.out_bag is not None:
+            for name in TF_TOPICS:
+                wanted.setdefault(name, TF_MESSAGE)
+        return [c for c in self.reader.connections if wanted.get(c.topic) == c.msgtype]
+
+    def run(self) -> None:
+        """Read every message of the chosen topics, in recording order."""
+        scan_name = self.topics.scan.name
+        odom_name = self.topics.odom.name if self.topics.odom is not None else None
+        for conn, t_ns, raw in self.reader.messages(connections=self.connections()):
+            topic = conn.topic
+            if topic == scan_name:
+                self._on_scan(conn, t_ns, raw)
+            elif topic == odom_name:
+                self._on_odom(conn, t_ns, raw)
+            elif conn.msgtype == TF_MESSAGE and topic in TF_TOPICS:
+                if self.out_bag is not None:
+                    self._outbox.append((conn, t_ns, raw, -1))
+            else:
+                self._on_command(conn, t_ns, raw)
+        self._flush()
+        if self.out_bag is not None:
+            try:
+                self.out_bag.close()
+            except self._write_errors as exc:
+                raise write_error(self.out_dir, exc) from None
+
+    # ----------------------------------------------------------------------- messages
+
+    def _deserialize(self, conn: Any, raw: Any) -> Any:
+        """rosbags' decoding (for what the fast decoders do not take), or None when the
+        message is damaged: then it is counted and skipped."""
+        try:
+            return self.reader.deserialize(raw, conn.msgtype)
+        except Exception as exc:  # one damaged message: skip it, count it, go on
+            self.undecodable[conn.topic] = self.undecodable.get(conn.topic, 0) + 1
+            logger.debug("cannot decode a %s on %s: %s", conn.msgtype, conn.topic, exc)
+            return None
+
+    def _on_scan(self, conn: Any, t_ns: int, raw: Any) -> None:
+        scan: Any = decode_scan(raw, self._ros1)
+        if scan is None:
+            scan = self._deserialize(conn, raw)
+            if scan is None:
+                return
+            stamp_s = header_stamp_s(scan)
+            frame = str(getattr(getattr(scan, "header", None), "frame_id", ""))
+        else:
+            stamp_s, frame = scan.stamp_s, scan.frame_id
+        key = (
+            scan.angle_min,
+            scan.angle_increment,
+            scan.range_min,
+            scan.range_max,
+            int(np.size(scan.ranges)),
+            frame,
+        )
+        if key != self._pending_key or len(self._pending) >= REPLAY_BATCH:
+            self._flush()
+            self._pending_key = key
+        if not self.have_odom:  # a robot standing still at the origin, always fresh
+            self._pose, self._pose_s = (0.0, 0.0, 0.0), t_ns * 1e-9
+        if self.out_bag is not None:
+            self._outbox.append((conn, t_ns, raw, len(self._pending)))
+        self._pending.append((t_ns, stamp_s, scan, self._pose, self._pose_s))
+
+    def _on_odom(self, conn: Any, t_ns: int, raw: Any) -> None:
+        odom = decode_odom_pose(raw, self._ros1)
+        if odom is None:
+            msg = self._deserialize(conn, raw)
+            if msg is None:
+                return
+            odom = odom_pose(msg)
+        self.odom_count += 1
+        if math.isfinite(odom[0]) and math.isfinite(odom[1]) and math.isfinite(odom[2]):
+            self._pose, self._pose_s = odom, t_ns * 1e-9
+        else:
+            self.bad_odom += 1
+        if self.out_bag is not None:
+            self._outbox.append((conn, t_ns, raw, -1))
+
+    def _on_command(self, conn: Any, t_ns: int, raw: Any) -> None:
+        cmd = decode_twist(raw, self._cmd_type, self._ros1)
+        if cmd is None:
+            msg = self._deserialize(conn, raw)
+            if msg is None:
+                return
+            cmd = twist_of(msg, self._cmd_type)
+        self.cmd_ns.append(t_ns)
+        self.cmd_values.append(cmd)
+
+    # ----------------------------------------------------------------------- batches
+
+    def _flush(self) -> None:
+        """Run the pending scans through the controller; write the output bag up to here."""
+        now = time.perf_counter()
+        if now > self._next_log:
+            self._next_log = now + PROGRESS_EVERY_S
+            logger.info("%s: %d of %d scans replayed", self.label, self.table.n, self.total)
+        pending = self._pending
+        batch: BatchResult | None = None
+        if pending and self._pending_key is not None:
+            a_min, a_inc, r_min, r_max, beams, frame = self._pending_key
+            ranges = np.stack([np.asarray(row[2].ranges) for row in pending])
+            poses = np.array([row[3] for row in pending], dtype=np.float64)
+            batch = self.controller.on_scan_batch(
+                ranges,
+                a_min,
+                a_inc,
+                r_min,
+                r_max,
+                np.array([row[0] for row in pending], dtype=np.int64) * 1e-9,
+                poses,
+                [row[4] for row in pending],
+                frame_id=frame,
+            )
+            self.table.append_batch(
+                [row[0] for row in pending], [row[1] for row in pending], beams, batch, poses
+            )
+        if self.out_bag is not None:  # everything recorded up to here, in recording order
+            try:
+                for conn, t_ns, raw, i in self._outbox:
+                    self.out_bag.copy(conn.topic, conn.msgtype, t_ns, raw)
+                    if i >= 0 and batch is not None:
+                        self.out_bag.command(t_ns, batch, i)
+            except self._write_errors as exc:
+                raise write_error(self.out_dir, exc) from None
+            self._outbox.clear()
+        pending.clear()

@@ -1,0 +1,93 @@
+"""The output bag: a ROS 2 bag in MCAP storage with the recording's scan, odometry and
+transform messages plus the policy's commands on :data:`POLICY_TOPICS`."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from mapless.runtime.controller import BatchResult, ControllerState, Fault
+from mapless.runtime.replay.bag import BagTopics, rosbags_modules, typestore
+from mapless.runtime.replay.cdr import cdr_float64_array, cdr_string, cdr_twist
+from mapless.runtime.replay.messages import (
+    FLOAT64_ARRAY,
+    LASER_SCAN,
+    ODOMETRY,
+    POLICY_TOPICS,
+    STRING,
+    TF_MESSAGE,
+    TF_TOPICS,
+    TWIST,
+)
+
+
+def _to_store(msg: Any, store: Any) -> Any:
+    """A decoded message rebuilt with ``store``'s classes (ROS 1 Header has ``seq``, ROS 2 not)."""
+    msgtype = getattr(msg, "__msgtype__", None)
+    if msgtype is None:
+        if isinstance(msg, list):
+            return [_to_store(m, store) for m in msg]
+        return msg
+    cls = store.types[msgtype]
+    return cls(
+        **{
+            f.name: _to_store(getattr(msg, f.name), store)
+            for f in dataclasses.fields(cls)
+            if f.name != "__msgtype__"
+        }
+    )
+
+
+class OutputBag:
+    """The MCAP bag: the original scan, odometry and /tf, /tf_static messages plus the
+    policy's commands."""
+
+    def __init__(self, path: Path, reader: Any, topics: BagTopics) -> None:
+        _, rosbag2, _ = rosbags_modules()
+        self.store = typestore()
+        self.is_ros1 = not reader.is2
+        self.reader = reader
+        self.writer = rosbag2.Writer(path, version=9, storage_plugin=rosbag2.StoragePlugin.MCAP)
+        self.writer.open()
+        add = self.writer.add_connection
+        self.conns: dict[str, Any] = {}
+        self.conns[topics.scan.name] = add(topics.scan.name, LASER_SCAN, typestore=self.store)
+        if topics.odom is not None:
+            self.conns[topics.odom.name] = add(topics.odom.name, ODOMETRY, typestore=self.store)
+        for t in topics.topics:  # transforms, so viewers can place the scans
+            if t.name in TF_TOPICS and t.msgtype == TF_MESSAGE and t.name not in self.conns:
+                self.conns[t.name] = add(t.name, TF_MESSAGE, typestore=self.store)
+        self.cmd = add(POLICY_TOPICS["cmd_vel"], TWIST, typestore=self.store)
+        self.wheels = add(POLICY_TOPICS["wheels"], FLOAT64_ARRAY, typestore=self.store)
+        self.status = add(POLICY_TOPICS["status"], STRING, typestore=self.store)
+        self._status_cache: dict[tuple[ControllerState, Fault, str], bytes] = {}
+
+    def copy(self, topic: str, msgtype: str, t_ns: int, raw: bytes | memoryview) -> None:
+        """Write an original message; ROS 1 messages are re-serialized as ROS 2 CDR."""
+        if self.is_ros1:
+            msg = self.reader.deserialize(raw, msgtype)
+            data = self.store.serialize_cdr(_to_store(msg, self.store), msgtype)
+        else:
+            data = raw
+        self.writer.write(self.conns[topic], t_ns, data)
+
+    def command(self, t_ns: int, batch: BatchResult, i: int) -> None:
+        """Write the policy's commands for scan ``i`` of a batch, at the scan's time."""
+        cmd = batch.command
+        write = self.writer.write
+        write(self.cmd, t_ns, cdr_twist(float(cmd.linear_x[i]), float(cmd.angular_z[i])))
+        left, right = cmd.wheel_radps[i].tolist()
+        write(self.wheels, t_ns, cdr_float64_array((left, right)))
+        key = (batch.states[i], batch.faults[i], batch.details[i])
+        status = self._status_cache.get(key)
+        if status is None:
+            text = json.dumps({"state": key[0].value, "fault": key[1].value, "detail": key[2]})
+            status = cdr_string(text)
+            if len(self._status_cache) < 4096:  # details with numbers rarely repeat
+                self._status_cache[key] = status
+        write(self.status, t_ns, status)
+
+    def close(self) -> None:
+        self.writer.close()
