@@ -83,14 +83,12 @@ class SectorSpec:
     mount_yaw_rad: float = 0.0
 
     def __post_init__(self) -> None:
-        if not math.isfinite(self.max_range_m) or self.max_range_m <= 0:
+        max_range = finite_float(self.max_range_m, "SectorSpec.max_range_m")
+        if max_range <= 0:
             raise MaplessRuntimeError(
                 f"SectorSpec.max_range_m must be a finite number > 0, got {self.max_range_m!r}"
             )
-        if not math.isfinite(self.mount_yaw_rad):
-            raise MaplessRuntimeError(
-                f"SectorSpec.mount_yaw_rad must be finite, got {self.mount_yaw_rad!r}"
-            )
+        finite_float(self.mount_yaw_rad, "SectorSpec.mount_yaw_rad")
 
 
 @dataclass(frozen=True)
@@ -231,6 +229,36 @@ def _as_float(scan: Any, name: str) -> float:
         raise MaplessRuntimeError(
             f"scan field {name!r} must be a number, got {type(value).__name__} {value!r}"
         ) from None
+    except OverflowError:
+        raise MaplessRuntimeError(
+            f"scan field {name!r} must be finite, got an integer too large for a float"
+        ) from None
+
+
+def finite_float(value: Any, what: str) -> float:
+    """``value`` as a finite float, or a :class:`MaplessRuntimeError` naming ``what``.
+
+    The one check for every number the runtime is given (scan fields, stamps, odometry,
+    goals, parameters): NaN, ±inf, integers beyond the float range (OverflowError in
+    ``float()``), strings, booleans and non-numbers are all refused with the same wording.
+    """
+    if isinstance(value, str | bytes | bool | np.bool_) or value is None:
+        raise MaplessRuntimeError(
+            f"{what} must be a finite number, got {type(value).__name__} {value!r}"
+        )
+    try:
+        number = float(value)
+    except OverflowError:
+        raise MaplessRuntimeError(
+            f"{what} must be a finite number, got an integer too large for a float"
+        ) from None
+    except (TypeError, ValueError):
+        raise MaplessRuntimeError(
+            f"{what} must be a finite number, got {type(value).__name__} {value!r}"
+        ) from None
+    if not math.isfinite(number):
+        raise MaplessRuntimeError(f"{what} must be a finite number, got {number!r}")
+    return number
 
 
 def _to_float32(ranges: Any) -> npt.NDArray[np.float32]:
@@ -244,18 +272,44 @@ def _to_float32(ranges: Any) -> npt.NDArray[np.float32]:
     return wide.astype(np.float32)
 
 
+def _not_numbers(ranges: Any, what: str) -> MaplessRuntimeError:
+    return MaplessRuntimeError(
+        "scan 'ranges' must be a sequence of numbers (list, array.array or numpy array), "
+        f"got {type(ranges).__name__} {what}"
+    )
+
+
 def _ranges_array(ranges: Any) -> npt.NDArray[np.float32]:
     if isinstance(ranges, str | bytes):
         raise MaplessRuntimeError(
             f"scan 'ranges' must be a sequence of numbers, got {type(ranges).__name__}"
         )
-    try:
-        arr = _to_float32(ranges)
-    except (TypeError, ValueError):
-        raise MaplessRuntimeError(
-            "scan 'ranges' must be a sequence of numbers (list, array.array or numpy array), "
-            f"got {type(ranges).__name__} that does not convert to float"
-        ) from None
+    if type(ranges) is np.ndarray and ranges.dtype == np.float32:
+        arr: npt.NDArray[Any] = ranges  # what rosbags gives: nothing to check or convert
+    else:
+        try:
+            arr = np.asarray(ranges)
+        except (TypeError, ValueError, OverflowError):
+            raise _not_numbers(ranges, "that does not convert to float") from None
+        if arr.ndim != 1:
+            raise MaplessRuntimeError(
+                f"scan 'ranges' must be one-dimensional, got shape {tuple(arr.shape)}"
+            )
+        kind = arr.dtype.kind
+        if kind == "O":
+            # A list holding None, strings or ints beyond float64: np.array(..., float) would
+            # turn None into NaN (an "invalid reading") and raise OverflowError on huge ints.
+            for value in arr.flat:
+                if value is None or isinstance(value, str | bytes | bool | np.bool_):
+                    raise _not_numbers(ranges, f"holding {type(value).__name__} {value!r}")
+        elif kind not in "iuf":
+            raise _not_numbers(ranges, f"of dtype {arr.dtype} that does not convert to float")
+        try:
+            arr = _to_float32(arr)
+        except OverflowError:
+            raise _not_numbers(ranges, "holding an integer too large for a float") from None
+        except (TypeError, ValueError):
+            raise _not_numbers(ranges, "that does not convert to float") from None
     if arr.ndim != 1:
         raise MaplessRuntimeError(
             f"scan 'ranges' must be one-dimensional, got shape {tuple(arr.shape)}"
@@ -284,8 +338,10 @@ def sectors_from_ranges(
         )
     max_r = np.float32(max_range_m)
     # Distances are never negative, whatever range_min a driver reports.
-    lo = np.float32(max(range_min, 0.0)) if math.isfinite(range_min) else np.float32(0.0)
-    hi = np.float32(range_max) if not math.isnan(range_max) else np.float32(np.inf)
+    # range_min = +inf leaves no finite reading valid (and -inf readings at max_range); the
+    # callers (compute_sectors, compute_sectors_batch) refuse non-finite limits before this.
+    lo = np.float32(max(range_min, 0.0)) if not math.isnan(range_min) else np.float32(np.inf)
+    hi = np.float32(range_max) if not math.isnan(range_max) else np.float32(-np.inf)
     if single and layout.order.size:
         return _sectors_one(r, layout, lo, hi, max_r)
     with np.errstate(invalid="ignore"):
@@ -353,6 +409,20 @@ def _sectors_one(
     return Sectors(out, blind, fault)
 
 
+def check_range_limits(range_min: float, range_max: float) -> None:
+    """Refuse non-finite range limits: a scan with them cannot say which reading is valid.
+
+    ``range_min = +inf`` would make every finite reading invalid while ``-inf`` readings
+    ("too close") still read as distances, and ``range_max = ±inf`` or NaN would accept
+    or refuse readings at random; no LiDAR driver sends such limits, so they are a fault.
+    """
+    if not (math.isfinite(range_min) and math.isfinite(range_max)):
+        raise MaplessRuntimeError(
+            "scan range_min/range_max must be finite numbers, got "
+            f"range_min={range_min!r}, range_max={range_max!r}"
+        )
+
+
 def compute_sectors(scan: LaserScanLike, spec: SectorSpec | None = None) -> Sectors:
     """Reduce one LaserScan-like message to 9 sectors, with blind flags and the fault flag.
 
@@ -365,10 +435,7 @@ def compute_sectors(scan: LaserScanLike, spec: SectorSpec | None = None) -> Sect
     angle_increment = _as_float(scan, "angle_increment")
     range_min = _as_float(scan, "range_min")
     range_max = _as_float(scan, "range_max")
-    if math.isnan(range_min) or math.isnan(range_max):
-        raise MaplessRuntimeError(
-            f"scan range_min/range_max must be numbers, got {range_min!r}/{range_max!r}"
-        )
+    check_range_limits(range_min, range_max)
     try:
         raw = scan.ranges
     except AttributeError:
@@ -400,6 +467,7 @@ def compute_sectors_batch(
 ) -> Sectors:
     """Batched :func:`compute_sectors` for N scans that share one geometry: ranges (N, beams)."""
     spec = spec or SectorSpec()
+    check_range_limits(float(range_min), float(range_max))
     r = _to_float32(ranges)
     if r.ndim != 2:
         raise MaplessRuntimeError(f"batched ranges must be (N, beams), got shape {r.shape}")
@@ -439,7 +507,7 @@ class Contract:
     def __post_init__(self) -> None:
         for name in ("max_range_m", "goal_distance_scale_m", "control_period_s"):
             value = getattr(self, name)
-            if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+            if finite_float(value, f"contract {name}") <= 0:
                 raise MaplessRuntimeError(f"contract {name} must be finite and > 0, got {value!r}")
 
     @classmethod
@@ -845,11 +913,13 @@ __all__ = [
     "beam_bearings",
     "build_state",
     "build_states",
+    "check_range_limits",
     "check_scan_geometry",
     "compute_sectors",
     "compute_sectors_batch",
     "contract_summary",
     "fingerprint_of",
+    "finite_float",
     "goal_in_robot_frame",
     "sanitize_actions",
     "scan_to_sectors",

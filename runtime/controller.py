@@ -20,7 +20,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -40,6 +40,7 @@ from mapless.runtime.contract import (
     check_scan_geometry,
     compute_sectors,
     compute_sectors_batch,
+    finite_float,
     zero_command,
 )
 from mapless.runtime.errors import MaplessRuntimeError
@@ -68,13 +69,17 @@ class Fault(enum.StrEnum):
 
     NONE = ""
     SCAN_TIMEOUT = "scan_timeout"
+    STAMP_INVALID = "stamp_invalid"
     NO_ODOM = "no_odometry"
+    ODOM_INVALID = "odometry_invalid"
     ODOM_STALE = "odometry_stale"
+    GOAL_INVALID = "goal_invalid"
     SCAN_INVALID = "scan_invalid"
     SCAN_GEOMETRY = "scan_geometry"
     SCAN_FAULT = "no_valid_frontal_beam"
     WRONG_FRAME = "wrong_frame"
     POLICY_ERROR = "policy_error"
+    INTERNAL_ERROR = "internal_error"
     SHUTDOWN = "shutdown"
 
 
@@ -106,8 +111,23 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         for name in ("goal_tolerance_m", "scan_timeout_s", "odom_timeout_s", "rate_tolerance"):
             value = getattr(self, name)
-            if not math.isfinite(value) or value <= 0:
+            if finite_float(value, f"controller {name}") <= 0:
                 raise MaplessRuntimeError(f"controller {name} must be finite and > 0, got {value}")
+        finite_float(self.mount_yaw_rad, "controller mount_yaw_rad")
+        if not isinstance(self.contract, Contract):
+            raise MaplessRuntimeError(
+                f"controller contract must be a Contract, got {type(self.contract).__name__}"
+            )
+        if self.expected_frame is not None and not isinstance(self.expected_frame, str):
+            raise MaplessRuntimeError(
+                "controller expected_frame must be a string or None, got "
+                f"{type(self.expected_frame).__name__} {self.expected_frame!r}"
+            )
+        if not isinstance(self.accel_limit, bool):
+            raise MaplessRuntimeError(
+                "controller accel_limit must be True or False, got "
+                f"{type(self.accel_limit).__name__} {self.accel_limit!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -247,6 +267,18 @@ class BatchResult:
         )
 
 
+def _float_column(values: Any, size: int | None = None) -> npt.NDArray[np.float64]:
+    """``values`` flattened to float64; entries that are no float (None, huge ints) are NaN."""
+    try:
+        column = np.asarray(values, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError, OverflowError):
+        flat = np.asarray(values, dtype=object).reshape(-1)
+        column = np.array([_result_stamp(v) for v in flat.tolist()], dtype=np.float64)
+    if size is not None and column.size != size:
+        raise MaplessRuntimeError(f"expected {size} numbers, got {column.size}")
+    return column
+
+
 def _zero_commands(n: int) -> WheelCommands:
     """n stop commands (what zero_command gives, as (n, 2) and (n,) arrays)."""
     return WheelCommands(
@@ -279,8 +311,96 @@ def _n_beams(ranges: Any) -> int:
         return int(np.size(ranges))
 
 
+Verdict = tuple[ControllerState, Fault, str]
+_RUN: Verdict = (ControllerState.RUNNING, Fault.NONE, "")
+_SCAN_FAULT: Verdict = (
+    ControllerState.FAULT,
+    Fault.SCAN_FAULT,
+    "no valid beam in the frontal 180°",
+)
+_NO_GOAL: Verdict = (ControllerState.NO_GOAL, Fault.NONE, "waiting for a goal")
+_NO_ODOM: Verdict = (ControllerState.FAULT, Fault.NO_ODOM, "no odometry received yet")
+
+
+def fault_ladder(
+    config: ControllerConfig,
+    *,
+    geometry_error: str | None,
+    scan_fault: bool,
+    goal_set: bool,
+    goal_error: str | None,
+    pose_known: bool,
+    odom_error: str | None,
+    odom_age_s: float,
+    goal_distance_m: float,
+) -> Verdict:
+    """The checks between a readable scan and the policy, in order; the first that fails wins.
+
+    The one definition that :meth:`Controller.on_scan` and :meth:`Controller.on_scan_batch`
+    (row by row) both apply, so the two paths cannot disagree. Returns (state, fault, detail);
+    ``state`` is RUNNING when the policy may run. The checks before it (shutdown, the stamp,
+    the frame, an unreadable scan) need no sectors and are made by the callers.
+    """
+    if geometry_error is not None:
+        return ControllerState.FAULT, Fault.SCAN_GEOMETRY, geometry_error
+    if scan_fault:
+        return _SCAN_FAULT
+    if goal_error is not None:
+        return ControllerState.FAULT, Fault.GOAL_INVALID, goal_error
+    if not goal_set:
+        return _NO_GOAL
+    if odom_error is not None:
+        return ControllerState.FAULT, Fault.ODOM_INVALID, odom_error
+    if not pose_known:
+        return _NO_ODOM
+    timeout = config.odom_timeout_s
+    if odom_age_s > timeout:
+        detail = f"latest odometry is {odom_age_s:.2f} s old (limit {timeout} s)"
+        return ControllerState.FAULT, Fault.ODOM_STALE, detail
+    if odom_age_s < -timeout:
+        detail = (
+            f"latest odometry is stamped {-odom_age_s:.3g} s after the scan (limit {timeout} s):"
+            " the odometry and scan clocks disagree"
+        )
+        return ControllerState.FAULT, Fault.ODOM_STALE, detail
+    if goal_distance_m <= config.goal_tolerance_m:
+        return ControllerState.GOAL_REACHED, Fault.NONE, f"goal reached ({goal_distance_m:.3f} m)"
+    return _RUN
+
+
+def _finite_or_none(value: Any) -> float | None:
+    """``value`` as a finite float, or None (NaN, ±inf, huge ints, non-numbers)."""
+    if type(value) is float:
+        number: float = value
+        return number if math.isfinite(number) else None
+    try:
+        return finite_float(value, "value")
+    except MaplessRuntimeError:
+        return None
+
+
+def _stamp_detail(what: str, value: Any) -> str:
+    try:
+        finite_float(value, what)
+    except MaplessRuntimeError as exc:
+        return str(exc)
+    return f"{what} is invalid"  # pragma: no cover - only called for invalid values
+
+
+def _result_stamp(value: Any) -> float:
+    number = _finite_or_none(value)
+    return math.nan if number is None else number
+
+
 class Controller:
-    """Event-driven controller: one policy step per scan, using the latest odometry."""
+    """Event-driven controller: one policy step per scan, using the latest odometry.
+
+    No input makes it raise or drive when it should stop: every method that takes input
+    (``set_goal``, ``update_odom``, ``on_scan``, ``on_scan_batch``, ``watchdog``) checks each
+    number it is given and turns anything non-finite, out of range or unreadable into a zero
+    command with a named :class:`Fault` (docs/reliability.md); valid input afterwards
+    resumes normal operation.
+    """
 
     def __init__(self, policy: Policy, config: ControllerConfig | None = None) -> None:
         self.policy = policy
@@ -290,7 +410,9 @@ class Controller:
         self.spec: SectorSpec = self.contract.sector_spec(self.config.mount_yaw_rad)
         self._zero = zero_command(self.robot)
         self.goal: tuple[float, float] | None = None
+        self.goal_error: str | None = None
         self.pose: tuple[float, float, float] | None = None
+        self.odom_error: str | None = None
         self.odom_stamp_s = -math.inf
         self.last_scan_s: float | None = None
         self.prev_action = np.zeros(2, dtype=np.float64)
@@ -305,23 +427,47 @@ class Controller:
     # ------------------------------------------------------------------ inputs
 
     def set_goal(self, x: float, y: float) -> None:
-        """Set the goal, in the odometry frame."""
-        if not (math.isfinite(x) and math.isfinite(y)):
-            raise MaplessRuntimeError(f"goal must be finite, got ({x}, {y})")
-        self.goal = (float(x), float(y))
-        logger.info("goal set to (%.3f, %.3f)", x, y)
+        """Set the goal, in the odometry frame.
+
+        Never raises: a goal that is not two finite numbers replaces the goal with a fault
+        (``goal_invalid``, zero commands) until a valid goal is set or the goal is cleared.
+        """
+        gx, gy = _finite_or_none(x), _finite_or_none(y)
+        if gx is None or gy is None:
+            bad, value = ("x", x) if gx is None else ("y", y)
+            self.goal = None
+            self.goal_error = _stamp_detail(f"goal {bad}", value)
+            logger.error("refusing goal: %s; commanding zero until a valid goal", self.goal_error)
+            return
+        self.goal = (gx, gy)
+        self.goal_error = None
+        logger.info("goal set to (%.3f, %.3f)", gx, gy)
 
     def clear_goal(self) -> None:
         """Forget the goal: the robot stops at the next step."""
         self.goal = None
+        self.goal_error = None
 
     def update_odom(self, x: float, y: float, yaw: float, stamp_s: float) -> None:
-        """Record the latest robot pose (odometry frame) and when it was received."""
-        if math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw):
-            self.pose = (float(x), float(y), float(yaw))
-            self.odom_stamp_s = float(stamp_s)
-        else:
-            logger.warning("ignoring non-finite odometry (%s, %s, %s)", x, y, yaw)
+        """Record the latest robot pose (odometry frame) and when it was received.
+
+        Never raises: odometry with a non-finite or non-numeric x, y, yaw or stamp makes the
+        pose unknown with a fault (``odometry_invalid``, zero commands) until valid odometry
+        arrives.
+        """
+        values = (x, y, yaw, stamp_s)
+        checked = [_finite_or_none(v) for v in values]
+        for name, value, number in zip(("x", "y", "yaw", "stamp_s"), values, checked, strict=True):
+            if number is None:
+                self.pose = None
+                self.odom_stamp_s = -math.inf
+                self.odom_error = _stamp_detail(f"odometry {name}", value)
+                logger.warning("%s; commanding zero until valid odometry", self.odom_error)
+                return
+        px, py, pyaw, stamp = cast("list[float]", checked)
+        self.pose = (px, py, pyaw)
+        self.odom_stamp_s = stamp
+        self.odom_error = None
 
     # ------------------------------------------------------------------ steps
 
@@ -373,9 +519,24 @@ class Controller:
                 logger.warning(self.rate_warning)
 
     def on_scan(self, scan: Any, stamp_s: float) -> StepResult:
-        """Run one control step for a new scan received at ``stamp_s`` (caller's clock)."""
+        """Run one control step for a new scan received at ``stamp_s`` (caller's clock).
+
+        Never raises: any failure inside is a zero command with a fault.
+        """
+        try:
+            return self._on_scan(scan, stamp_s)
+        except Exception as exc:  # a bug must stop the robot, not the node
+            logger.exception("controller step failed")
+            return self._stop(Fault.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}", math.nan)
+
+    def _on_scan(self, scan: Any, stamp_in: Any) -> StepResult:
         if self._shutdown:
-            return self._result(ControllerState.SHUTDOWN, Fault.SHUTDOWN, "shut down", stamp_s)
+            stamp = _result_stamp(stamp_in)
+            return self._result(ControllerState.SHUTDOWN, Fault.SHUTDOWN, "shut down", stamp)
+        stamp_s = stamp_in if type(stamp_in) is float else _finite_or_none(stamp_in)
+        if stamp_s is None or not math.isfinite(stamp_s):
+            detail = _stamp_detail("scan stamp", stamp_in)
+            return self._stop(Fault.STAMP_INVALID, detail, _result_stamp(stamp_in))
         self._track_rate(stamp_s)
         self.last_scan_s = stamp_s
         expected = self.config.expected_frame
@@ -392,38 +553,31 @@ class Controller:
             geometry_error = self._check_geometry(scan, _n_beams(scan.ranges))
         except MaplessRuntimeError as exc:
             return self._stop(Fault.SCAN_INVALID, str(exc), stamp_s)
-        if geometry_error is not None:
-            return self._stop(Fault.SCAN_GEOMETRY, geometry_error, stamp_s, sectors=sectors)
-        if sectors.fault:
-            return self._stop(
-                Fault.SCAN_FAULT, "no valid beam in the frontal 180°", stamp_s, sectors=sectors
-            )
-        if self.goal is None:
-            return self._result(
-                ControllerState.NO_GOAL, Fault.NONE, "waiting for a goal", stamp_s, sectors=sectors
-            )
-        if self.pose is None:
-            return self._stop(Fault.NO_ODOM, "no odometry received yet", stamp_s, sectors=sectors)
-        age = stamp_s - self.odom_stamp_s
-        if age > self.config.odom_timeout_s:
-            return self._stop(
-                Fault.ODOM_STALE,
-                f"latest odometry is {age:.2f} s old (limit {self.config.odom_timeout_s} s)",
-                stamp_s,
-                sectors=sectors,
-            )
+        pose, goal = self.pose, self.goal
         # The distance of goal_in_robot_frame (same np.hypot), without its array overhead.
-        goal_distance = float(np.hypot(self.goal[0] - self.pose[0], self.goal[1] - self.pose[1]))
-        if goal_distance <= self.config.goal_tolerance_m:
-            return self._result(
-                ControllerState.GOAL_REACHED,
-                Fault.NONE,
-                f"goal reached ({goal_distance:.3f} m)",
-                stamp_s,
-                sectors=sectors,
-                goal_distance_m=goal_distance,
-            )
-        obs = build_state(sectors.distances, self.pose, self.goal, self.prev_action, self.contract)
+        goal_distance = (
+            float(np.hypot(goal[0] - pose[0], goal[1] - pose[1]))
+            if pose is not None and goal is not None
+            else math.nan
+        )
+        state, fault, detail = fault_ladder(
+            self.config,
+            geometry_error=geometry_error,
+            scan_fault=bool(sectors.fault),
+            goal_set=goal is not None,
+            goal_error=self.goal_error,
+            pose_known=pose is not None,
+            odom_error=self.odom_error,
+            odom_age_s=stamp_s - self.odom_stamp_s,
+            goal_distance_m=goal_distance,
+        )
+        if state is not ControllerState.RUNNING:
+            extra: dict[str, Any] = {"sectors": sectors}
+            if state is ControllerState.GOAL_REACHED:
+                extra["goal_distance_m"] = goal_distance
+            return self._result(state, fault, detail, stamp_s, **extra)
+        assert pose is not None and goal is not None
+        obs = build_state(sectors.distances, pose, goal, self.prev_action, self.contract)
         t0 = time.perf_counter()
         try:
             raw = np.asarray(self.policy.act(obs), dtype=np.float32).reshape(-1)
@@ -504,12 +658,12 @@ class Controller:
             odom_stamps_s: (N,) when each of those odometry poses was received.
             frame_id: the scans' frame (checked only with ``expected_frame``).
         """
-        stamps = np.asarray(stamps_s, dtype=np.float64).reshape(-1)
+        stamps = _float_column(stamps_s)
         n = int(stamps.size)
         r = np.asarray(ranges)
         if poses is not None:
-            p = np.asarray(poses, dtype=np.float64).reshape(n, 3)
-            o = np.asarray(odom_stamps_s, dtype=np.float64).reshape(n)
+            p = _float_column(poses, n * 3).reshape(n, 3)
+            o = _float_column(odom_stamps_s, n)
             new_odom: npt.NDArray[np.bool_] = np.asarray(np.isfinite(p).all(axis=1))
         else:
             p = np.zeros((n, 3))
@@ -534,6 +688,9 @@ class Controller:
             or self.config.accel_limit
             or r.ndim != 2
             or r.shape[0] != n
+            or r.dtype.kind not in "iuf"
+            or not np.isfinite(stamps).all()
+            or not np.isfinite(o[new_odom]).all()
         ):
             return one_by_one()
         try:
@@ -555,6 +712,9 @@ class Controller:
         py = np.where(has_pose, p[np.maximum(latest, 0), 1], np.nan)
         pyaw = np.where(has_pose, p[np.maximum(latest, 0), 2], np.nan)
         ostamp = np.where(has_pose, o[np.maximum(latest, 0)], self.odom_stamp_s)
+        odom_errors = [None if k >= 0 else self.odom_error for k in latest.tolist()]
+        if new_odom.any():
+            self.odom_error = None
         if self.pose is not None:
             px = np.where(has_pose, px, self.pose[0])
             py = np.where(has_pose, py, self.pose[1])
@@ -564,44 +724,39 @@ class Controller:
             self.pose = (float(px[-1]), float(py[-1]), float(pyaw[-1]))
             self.odom_stamp_s = float(ostamp[-1])
 
-        states = [ControllerState.RUNNING] * n
-        faults = [Fault.NONE] * n
-        details = [""] * n
         goal_distance = np.full(n, np.nan)
-        candidate = np.zeros(n, dtype=np.bool_)
-        fault_state = ControllerState.FAULT
-        if geometry_error is not None:
-            states = [fault_state] * n
-            faults = [Fault.SCAN_GEOMETRY] * n
-            details = [geometry_error] * n
-        else:
-            scan_fault = np.asarray(sectors.fault, dtype=np.bool_)
-            age = stamps - ostamp
-            stale = age > self.config.odom_timeout_s
-            distance = np.full(n, np.nan)
-            if self.goal is not None:
-                distance = np.hypot(self.goal[0] - px, self.goal[1] - py)
-            reached = distance <= self.config.goal_tolerance_m
-            timeout = self.config.odom_timeout_s
-            for i in range(n):
-                if scan_fault[i]:
-                    states[i], faults[i] = fault_state, Fault.SCAN_FAULT
-                    details[i] = "no valid beam in the frontal 180°"
-                elif self.goal is None:
-                    states[i], details[i] = ControllerState.NO_GOAL, "waiting for a goal"
-                elif not has_pose[i]:
-                    states[i], faults[i] = fault_state, Fault.NO_ODOM
-                    details[i] = "no odometry received yet"
-                elif stale[i]:
-                    states[i], faults[i] = fault_state, Fault.ODOM_STALE
-                    details[i] = f"latest odometry is {age[i]:.2f} s old (limit {timeout} s)"
-                elif reached[i]:
-                    goal_distance[i] = distance[i]
-                    states[i] = ControllerState.GOAL_REACHED
-                    details[i] = f"goal reached ({float(distance[i]):.3f} m)"
-                else:
-                    goal_distance[i] = distance[i]
-                    candidate[i] = True
+        distance = np.full(n, np.nan)
+        if self.goal is not None:
+            distance = np.hypot(self.goal[0] - px, self.goal[1] - py)
+        verdicts = [
+            fault_ladder(
+                self.config,
+                geometry_error=geometry_error,
+                scan_fault=fault_i,
+                goal_set=self.goal is not None,
+                goal_error=self.goal_error,
+                pose_known=known_i,
+                odom_error=odom_error_i,
+                odom_age_s=age_i,
+                goal_distance_m=distance_i,
+            )
+            for fault_i, known_i, odom_error_i, age_i, distance_i in zip(
+                np.asarray(sectors.fault, dtype=np.bool_).reshape(n).tolist(),
+                has_pose.tolist(),
+                odom_errors,
+                (stamps - ostamp).tolist(),
+                distance.tolist(),
+                strict=True,
+            )
+        ]
+        states = [v[0] for v in verdicts]
+        faults = [v[1] for v in verdicts]
+        details = [v[2] for v in verdicts]
+        candidate = np.array([v is _RUN for v in verdicts], dtype=np.bool_)
+        shown = candidate | np.array(
+            [v[0] is ControllerState.GOAL_REACHED for v in verdicts], dtype=np.bool_
+        )
+        goal_distance[shown] = distance[shown]
 
         obs = np.full((n, STATE_DIM), np.nan, dtype=np.float32)
         raw_actions = np.full((n, ACTION_DIM), np.nan, dtype=np.float32)
@@ -766,15 +921,21 @@ class Controller:
         """Call periodically: a zero-command result while scans are missing or stale, else None."""
         if self._shutdown:
             return None
+        now = _finite_or_none(now_s)
+        if now is None:
+            return self._stop(Fault.STAMP_INVALID, _stamp_detail("watchdog time", now_s), math.nan)
         if self.last_scan_s is None:
-            return self._stop(Fault.SCAN_TIMEOUT, "no scan received yet", now_s)
-        age = now_s - self.last_scan_s
-        if age > self.config.scan_timeout_s:
-            return self._stop(
-                Fault.SCAN_TIMEOUT,
-                f"no scan for {age:.2f} s (limit {self.config.scan_timeout_s} s)",
-                now_s,
+            return self._stop(Fault.SCAN_TIMEOUT, "no scan received yet", now)
+        age = now - self.last_scan_s
+        limit = self.config.scan_timeout_s
+        if age > limit:
+            return self._stop(Fault.SCAN_TIMEOUT, f"no scan for {age:.2f} s (limit {limit} s)", now)
+        if age < -limit:  # a scan stamped in the future must not silence the watchdog
+            detail = (
+                f"the latest scan is stamped {-age:.3g} s after the watchdog's clock (limit "
+                f"{limit} s): the scan and watchdog clocks disagree"
             )
+            return self._stop(Fault.SCAN_TIMEOUT, detail, now)
         return None
 
     def shutdown(self, now_s: float = 0.0) -> StepResult:

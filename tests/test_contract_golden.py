@@ -26,6 +26,7 @@ from mapless.runtime import (
     compute_sectors_batch,
     scan_to_sectors,
 )
+from mapless.runtime.contract import finite_float, sector_layout, sectors_from_ranges
 
 NAN = float("nan")
 INF = float("inf")
@@ -493,6 +494,20 @@ def _without(name: str) -> _Missing:
         (_with(angle_min="0.5"), r"angle_min.*number.*str"),
         (_with(angle_increment=None), r"angle_increment.*number.*NoneType"),
         (_with(range_min=NAN), r"range_min/range_max"),
+        # Issue 14 defect 1: range_min=+inf read as 0, so the policy drove on every reading.
+        (_with(range_min=INF), r"range_min/range_max.*finite.*inf"),
+        (_with(range_min=-INF), r"range_min/range_max.*finite.*-inf"),
+        (_with(range_max=INF), r"range_min/range_max.*finite.*inf"),
+        # defect 3: Python ints beyond the float range raised OverflowError
+        (_with(range_max=10**400), r"range_max.*too large"),
+        (_with(angle_min=-(10**400)), r"angle_min.*too large"),
+        (_with(ranges=[10**400] * 31), r"'ranges'.*too large"),
+        # defect 4: None readings became NaN ("no valid frontal beam" instead of invalid)
+        (_with(ranges=[None] * 31), r"'ranges'.*NoneType"),
+        (_with(ranges=[1.0] * 30 + [None]), r"'ranges'.*NoneType"),
+        (_with(ranges=["1.0"] * 31), r"'ranges'.*dtype"),
+        (_with(ranges=np.ones(31, dtype=np.bool_)), r"'ranges'.*dtype bool"),
+        (_with(ranges=np.ones(31, dtype=np.complex128)), r"'ranges'.*dtype complex"),
         (_with(range_max=[1.0]), r"range_max.*number.*list"),
         (_with(ranges="1.0 2.0"), r"'ranges'.*sequence of numbers.*str"),
         (_with(ranges=["a", "b"]), r"'ranges'.*does not convert"),
@@ -543,3 +558,26 @@ def test_geometry_check_rejects_empty_and_zero_step() -> None:
         check_scan_geometry(0.0, 0.1, 0)
     with pytest.raises(MaplessRuntimeError, match="angle_increment"):
         check_scan_geometry(0.0, NAN, 360)
+
+
+def test_range_min_plus_inf_leaves_no_finite_reading_valid() -> None:
+    """The reading rules with range_min=+inf (reached only through sectors_from_ranges, since
+    compute_sectors refuses the scan): every finite reading is invalid, -inf reads max_range."""
+    layout = sector_layout(math.radians(-80), math.radians(20), 9)
+    ranges = np.array([1.0, 2.0, -INF, 3.0, 0.5, 1.0, 1.0, 1.0, 1.0], dtype=np.float32)
+    result = sectors_from_ranges(ranges, layout, INF, 5.0, MAX_RANGE)
+    assert result.blind.tolist() == [True, True, False] + [True] * 6
+    assert result.distances[2] == np.float32(MAX_RANGE)
+    both = sectors_from_ranges(np.stack([ranges, ranges]), layout, INF, 5.0, MAX_RANGE)
+    np.testing.assert_array_equal(both.blind[1], result.blind)
+
+
+@pytest.mark.parametrize("value", [NAN, INF, -INF, 10**400, "1.0", None, True, [1.0]])
+def test_finite_float_refuses_with_the_name(value: Any) -> None:
+    with pytest.raises(MaplessRuntimeError, match="goal x must be a finite number"):
+        finite_float(value, "goal x")
+
+
+def test_finite_float_accepts_numbers() -> None:
+    assert finite_float(3, "x") == 3.0 and finite_float(np.float32(0.5), "x") == 0.5
+    assert finite_float(10**300, "x") == 1e300

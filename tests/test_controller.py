@@ -225,9 +225,8 @@ def assert_same_steps(seq: list, bat: list) -> None:
     assert len(seq) == len(bat)
     for i, (s, b) in enumerate(zip(seq, bat, strict=True)):
         where = f"step {i}: {s.state} {s.fault} {s.detail!r} vs {b.state} {b.fault} {b.detail!r}"
-        assert (s.state, s.fault, s.detail, s.stamp_s) == (b.state, b.fault, b.detail, b.stamp_s), (
-            where
-        )
+        assert (s.state, s.fault, s.detail) == (b.state, b.fault, b.detail), where
+        assert np.array_equal(s.stamp_s, b.stamp_s, equal_nan=True), where
         for name in ("action", "wheel_mps", "wheel_radps", "linear_x", "angular_z"):
             assert np.array_equal(getattr(s.command, name), getattr(b.command, name)), where
         assert (s.sectors is None) == (b.sectors is None), where
@@ -331,3 +330,199 @@ def test_batch_falls_back_to_one_by_one() -> None:
     assert idle.states == [ControllerState.NO_GOAL] * 2
     assert not idle.command.linear_x.any()
     assert len(ctrl.on_scan_batch(np.ones((0, 360)), 0.0, 0.0175, 0.1, 3.5, [])) == 0
+
+
+# --------------------------------------------------------------------------- the input rule
+# Any non-finite or out-of-range number in any field of any input (scan, odometry, goal,
+# stamp, parameter) gives a zero command with a named fault: never a running command, never
+# an exception. Valid input afterwards resumes normal operation. (Issue 14, defects 1-4.)
+
+HUGE = 10**400  # a Python int beyond the float range: float(HUGE) raises OverflowError
+NON_FINITE = [
+    pytest.param(v, id=i)
+    for v, i in [
+        (math.nan, "nan"),
+        (math.inf, "inf"),
+        (-math.inf, "-inf"),
+        (HUGE, "huge"),
+        (-HUGE, "-huge"),
+    ]
+]
+
+
+def assert_stopped(result: object, fault: Fault) -> None:
+    assert result is not None
+    assert result.state is ControllerState.FAULT, result  # type: ignore[attr-defined]
+    assert result.fault is fault, (result.fault, result.detail)  # type: ignore[attr-defined]
+    assert result.detail  # type: ignore[attr-defined]
+    command = result.command  # type: ignore[attr-defined]
+    assert not np.any(command.wheel_mps) and float(command.linear_x) == 0.0
+    assert float(command.angular_z) == 0.0
+
+
+def assert_resumes(ctrl: Controller, stamp_s: float) -> None:
+    ctrl.update_odom(0.0, 0.0, 0.0, stamp_s)
+    ok = ctrl.on_scan(lds_scan(), stamp_s)
+    assert ok.state is ControllerState.RUNNING and ok.fault is Fault.NONE, (ok.fault, ok.detail)
+    assert float(ok.command.linear_x) > 0.0
+
+
+@pytest.mark.parametrize("range_min", NON_FINITE)
+def test_non_finite_range_min_stops(range_min: float) -> None:
+    """Defect 1: range_min=+inf was read as 0 and the policy drove at 0.22 m/s."""
+    ctrl = running_controller(ConstantPolicy((1.0, 1.0)))
+    ranges = np.full(360, 2.0, dtype=np.float32)
+    ranges[::7] = -np.inf
+    result = ctrl.on_scan(Scan(0.0, 2 * math.pi / 360, range_min, 3.5, ranges), 0.1)
+    assert_stopped(result, Fault.SCAN_INVALID)
+    assert "range_min" in result.detail
+    assert_resumes(ctrl, 0.2)
+
+
+@pytest.mark.parametrize("field", ["angle_min", "angle_increment", "range_max"])
+@pytest.mark.parametrize("value", NON_FINITE)
+def test_non_finite_scan_fields_stop(field: str, value: float) -> None:
+    ctrl = running_controller(ConstantPolicy((1.0, 1.0)))
+    scan = lds_scan()
+    setattr(scan, field, value)
+    result = ctrl.on_scan(scan, 0.1)
+    assert_stopped(result, Fault.SCAN_INVALID)
+    assert field in result.detail
+    assert_resumes(ctrl, 0.2)
+
+
+@pytest.mark.parametrize(
+    "ranges",
+    [
+        [None] * 360,  # defect 4: was "no valid frontal beam"
+        [1.0] * 359 + [None],
+        [HUGE] * 360,  # defect 3: OverflowError
+        [1.0] * 359 + [HUGE],
+        ["1.0"] * 360,
+        np.ones(360, dtype=np.bool_),
+        np.ones(360, dtype=np.complex64),
+    ],
+    ids=["none", "one_none", "huge_int", "one_huge_int", "strings", "bool", "complex"],
+)
+def test_ranges_that_are_not_numbers_are_scan_invalid(ranges: object) -> None:
+    ctrl = running_controller(ConstantPolicy((1.0, 1.0)))
+    result = ctrl.on_scan(Scan(0.0, 2 * math.pi / 360, 0.12, 3.5, ranges), 0.1)
+    assert_stopped(result, Fault.SCAN_INVALID)
+    assert "ranges" in result.detail
+    assert_resumes(ctrl, 0.2)
+
+
+@pytest.mark.parametrize("stamp", NON_FINITE)
+def test_non_finite_scan_stamp_faults_and_keeps_the_watchdog(stamp: float) -> None:
+    """Defect 2: a NaN/±inf scan stamp skipped the stale-odometry check and, once stored,
+    switched the watchdog off for good."""
+    ctrl = running_controller(ConstantPolicy((1.0, 1.0)), scan_timeout_s=0.5)
+    assert ctrl.on_scan(lds_scan(), 0.1).state is ControllerState.RUNNING
+    assert_stopped(ctrl.on_scan(lds_scan(), stamp), Fault.STAMP_INVALID)
+    # The watchdog still measures from the last scan with a valid stamp.
+    assert ctrl.watchdog(0.3) is None
+    assert_stopped(ctrl.watchdog(0.7), Fault.SCAN_TIMEOUT)
+    assert_resumes(ctrl, 0.8)
+
+
+@pytest.mark.parametrize("now", NON_FINITE)
+def test_non_finite_watchdog_time_stops(now: float) -> None:
+    ctrl = running_controller(ConstantPolicy((1.0, 1.0)))
+    ctrl.on_scan(lds_scan(), 0.1)
+    assert_stopped(ctrl.watchdog(now), Fault.STAMP_INVALID)
+    assert ctrl.watchdog(0.2) is None
+
+
+def test_scan_stamp_far_in_the_future_cannot_silence_the_watchdog() -> None:
+    ctrl = running_controller(ConstantPolicy((1.0, 1.0)), scan_timeout_s=0.5)
+    ctrl.on_scan(lds_scan(), 1e300)
+    assert_stopped(ctrl.watchdog(1.0), Fault.SCAN_TIMEOUT)
+
+
+@pytest.mark.parametrize("field", ["x", "y", "yaw", "stamp_s"])
+@pytest.mark.parametrize("value", NON_FINITE)
+def test_invalid_odometry_stops_until_valid_odometry(field: str, value: float) -> None:
+    """Defect 2: update_odom accepted any stamp; NaN/+inf made the odometry never stale."""
+    ctrl = running_controller(ConstantPolicy((1.0, 1.0)))
+    odom = {"x": 0.0, "y": 0.0, "yaw": 0.0, "stamp_s": 0.1}
+    odom[field] = value
+    ctrl.update_odom(**odom)  # never raises
+    result = ctrl.on_scan(lds_scan(), 0.15)
+    assert_stopped(result, Fault.ODOM_INVALID)
+    assert field in result.detail
+    assert_resumes(ctrl, 0.2)
+
+
+def test_odometry_stamp_far_ahead_of_the_scan_is_stale() -> None:
+    ctrl = running_controller(ConstantPolicy((1.0, 1.0)))
+    ctrl.update_odom(0.0, 0.0, 0.0, 1e300)
+    assert_stopped(ctrl.on_scan(lds_scan(), 0.1), Fault.ODOM_STALE)
+
+
+@pytest.mark.parametrize("value", NON_FINITE)
+def test_invalid_goal_stops_until_a_valid_goal(value: float) -> None:
+    ctrl = running_controller(ConstantPolicy((1.0, 1.0)))
+    ctrl.set_goal(value, 0.0)  # never raises
+    assert_stopped(ctrl.on_scan(lds_scan(), 0.1), Fault.GOAL_INVALID)
+    ctrl.set_goal(2.0, 0.0)
+    assert_resumes(ctrl, 0.2)
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        {"goal_tolerance_m": HUGE},
+        {"scan_timeout_s": -HUGE},
+        {"odom_timeout_s": math.inf},
+        {"rate_tolerance": math.nan},
+        {"mount_yaw_rad": HUGE},
+        {"mount_yaw_rad": math.nan},
+        {"goal_tolerance_m": "0.2"},
+        {"accel_limit": "yes"},
+        {"expected_frame": 3},
+    ],
+)
+def test_bad_parameters_are_named_errors_at_configuration(config: dict[str, object]) -> None:
+    """Parameters are checked when the controller is configured: a MaplessRuntimeError naming
+    the parameter (never an OverflowError or TypeError), so the node can refuse the change."""
+    from mapless.runtime.errors import MaplessRuntimeError
+
+    (name,) = config
+    with pytest.raises(MaplessRuntimeError, match=name):
+        Controller(ConstantPolicy((1.0, 1.0)), ControllerConfig(**config))  # type: ignore[arg-type]
+
+
+def test_broken_scan_object_is_scan_invalid_not_an_exception() -> None:
+    class Exploding:
+        angle_min = 0.0
+        angle_increment = 2 * math.pi / 360
+        range_min = 0.12
+        range_max = 3.5
+
+        @property
+        def ranges(self) -> object:
+            raise KeyError("driver bug")
+
+    ctrl = running_controller(ConstantPolicy((1.0, 1.0)))
+    result = ctrl.on_scan(Exploding(), 0.1)
+    assert result.state is ControllerState.FAULT and float(result.command.linear_x) == 0.0
+    assert_resumes(ctrl, 0.2)
+
+
+def test_batch_with_bad_stamps_equals_one_by_one() -> None:
+    sc = batch_scenario(7, n=60)
+    sc["stamps"][10] = math.nan
+    sc["stamps"][20] = math.inf
+    sc["odom_stamps"][30] = math.nan
+    sc["poses"][30] = [0.5, 0.0, 0.0]
+    sc["odom_stamps"][40] = 1e300
+    sc["poses"][40] = [0.5, 0.0, 0.0]
+    seq_ctrl, bat_ctrl = Controller(WobblyPolicy(7)), Controller(WobblyPolicy(7))
+    for ctrl in (seq_ctrl, bat_ctrl):
+        ctrl.set_goal(1.0, 0.5)
+    seq = run_one_by_one(seq_ctrl, sc)
+    bat = run_batches(bat_ctrl, sc, cuts=[15, 35])
+    assert_same_steps(seq, bat)
+    assert_same_controller_state(seq_ctrl, bat_ctrl)
+    faults = {s.fault for s in seq}
+    assert {Fault.STAMP_INVALID, Fault.ODOM_INVALID, Fault.ODOM_STALE} <= faults
