@@ -374,9 +374,10 @@ def _finite_or_none(value: Any) -> float | None:
         number: float = value
         return number if math.isfinite(number) else None
     try:
-        return finite_float(value, "value")
+        checked: float = finite_float(value, "value")
     except MaplessRuntimeError:
         return None
+    return checked
 
 
 def _stamp_detail(what: str, value: Any) -> str:
