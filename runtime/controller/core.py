@@ -1,0 +1,339 @@
+"""The per-scan controller: scan + odometry + goal → wheel command, with the safety logic.
+
+One :class:`Controller` is what the ROS 2 node, bag replay and the latency benchmarks all run,
+so the robot, the offline validation and the benchmark execute the same code. It knows nothing
+about ROS: the node translates messages into calls of :meth:`Controller.set_goal`,
+:meth:`Controller.update_odom`, :meth:`Controller.on_scan` and :meth:`Controller.watchdog`, and
+translates the :class:`StepResult` back into messages. Bag replay calls
+:meth:`Controller.on_scan_batch` (module :mod:`~mapless.runtime.controller.batch`).
+
+Every result carries a command that is finite and within the robot profile's limits. Whenever
+the controller cannot drive safely it commands zero and says why in ``StepResult.fault``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import Any, cast
+
+import numpy as np
+import numpy.typing as npt
+
+from mapless.runtime.contract import (
+    SectorSpec,
+    WheelCommands,
+    actions_to_commands,
+    build_state,
+    check_scan_geometry,
+    compute_sectors,
+    zero_command,
+)
+from mapless.runtime.controller import batch
+from mapless.runtime.controller.ladder import (
+    fault_ladder,
+    finite_or_none,
+    invalid_detail,
+    result_stamp,
+)
+from mapless.runtime.controller.types import (
+    ControllerConfig,
+    ControllerState,
+    Fault,
+    Policy,
+    StepResult,
+)
+from mapless.runtime.errors import MaplessRuntimeError
+
+logger = logging.getLogger(__name__)
+
+
+def _scan_frame(scan: Any) -> str | None:
+    header = getattr(scan, "header", None)
+    frame = getattr(header, "frame_id", None) if header is not None else None
+    if frame is None:
+        frame = getattr(scan, "frame_id", None)
+    return str(frame) if frame is not None else None
+
+
+def _n_beams(ranges: Any) -> int:
+    """Number of beams of a scan's ranges (already validated as 1-D by compute_sectors)."""
+    try:
+        return len(ranges)
+    except TypeError:
+        return int(np.size(ranges))
+
+
+class Controller:
+    """Event-driven controller: one policy step per scan, using the latest odometry.
+
+    No input makes it raise or drive when it should stop: every method that takes input
+    (``set_goal``, ``update_odom``, ``on_scan``, ``on_scan_batch``, ``watchdog``) checks each
+    number it is given and turns anything non-finite, out of range or unreadable into a zero
+    command with a named :class:`Fault` (docs/reliability.md); valid input afterwards
+    resumes normal operation.
+    """
+
+    def __init__(self, policy: Policy, config: ControllerConfig | None = None) -> None:
+        self.policy = policy
+        self.config = config or ControllerConfig()
+        self.contract = self.config.contract
+        self.robot = self.contract.robot
+        self.spec: SectorSpec = self.contract.sector_spec(self.config.mount_yaw_rad)
+        self._zero = zero_command(self.robot)
+        self.goal: tuple[float, float] | None = None
+        self.goal_error: str | None = None
+        self.pose: tuple[float, float, float] | None = None
+        self.odom_error: str | None = None
+        self.odom_stamp_s = -math.inf
+        self.last_scan_s: float | None = None
+        self.prev_action = np.zeros(2, dtype=np.float64)
+        self._prev_command_s: float | None = None
+        self._geometry: tuple[float, float, int] | None = None
+        self._geometry_error: str | None = None
+        self._periods: list[float] = []
+        self.rate_warning: str | None = None
+        self._shutdown = False
+        self.last_result: StepResult | None = None
+
+    # ------------------------------------------------------------------ inputs
+
+    def set_goal(self, x: float, y: float) -> None:
+        """Set the goal, in the odometry frame.
+
+        Never raises: a goal that is not two finite numbers replaces the goal with a fault
+        (``goal_invalid``, zero commands) until a valid goal is set or the goal is cleared.
+        """
+        gx, gy = finite_or_none(x), finite_or_none(y)
+        if gx is None or gy is None:
+            bad, value = ("x", x) if gx is None else ("y", y)
+            self.goal = None
+            self.goal_error = invalid_detail(f"goal {bad}", value)
+            logger.error("refusing goal: %s; commanding zero until a valid goal", self.goal_error)
+            return
+        self.goal = (gx, gy)
+        self.goal_error = None
+        logger.info("goal set to (%.3f, %.3f)", gx, gy)
+
+    def clear_goal(self) -> None:
+        """Forget the goal: the robot stops at the next step."""
+        self.goal = None
+        self.goal_error = None
+
+    def update_odom(self, x: float, y: float, yaw: float, stamp_s: float) -> None:
+        """Record the latest robot pose (odometry frame) and when it was received.
+
+        Never raises: odometry with a non-finite or non-numeric x, y, yaw or stamp makes the
+        pose unknown with a fault (``odometry_invalid``, zero commands) until valid odometry
+        arrives.
+        """
+        values = (x, y, yaw, stamp_s)
+        checked = [finite_or_none(v) for v in values]
+        for name, value, number in zip(("x", "y", "yaw", "stamp_s"), values, checked, strict=True):
+            if number is None:
+                self.pose = None
+                self.odom_stamp_s = -math.inf
+                self.odom_error = invalid_detail(f"odometry {name}", value)
+                logger.warning("%s; commanding zero until valid odometry", self.odom_error)
+                return
+        px, py, pyaw, stamp = cast("list[float]", checked)
+        self.pose = (px, py, pyaw)
+        self.odom_stamp_s = stamp
+        self.odom_error = None
+
+    # ------------------------------------------------------------------ steps
+
+    def _result(
+        self,
+        state: ControllerState,
+        fault: Fault,
+        detail: str,
+        stamp_s: float,
+        command: WheelCommands | None = None,
+        **extra: Any,
+    ) -> StepResult:
+        if command is None:
+            command = self._zero
+            self.prev_action = np.zeros(2, dtype=np.float64)
+        result = StepResult(command, state, fault, detail, stamp_s, **extra)
+        self.last_result = result
+        return result
+
+    def _stop(self, fault: Fault, detail: str, stamp_s: float, **extra: Any) -> StepResult:
+        return self._result(ControllerState.FAULT, fault, detail, stamp_s, **extra)
+
+    def _check_geometry(self, scan: Any, n_beams: int) -> str | None:
+        geometry = (float(scan.angle_min), float(scan.angle_increment), n_beams)
+        if geometry != self._geometry:
+            self._geometry = geometry
+            try:
+                check_scan_geometry(*geometry, spec=self.spec)
+                self._geometry_error = None
+            except MaplessRuntimeError as exc:
+                self._geometry_error = str(exc)
+                logger.error("%s; publishing zero commands only", exc)
+        return self._geometry_error
+
+    def _track_rate(self, stamp_s: float) -> None:
+        if len(self._periods) >= 20:
+            return  # the rate was judged on the first 20 periods; don't grow the list forever
+        if self.last_scan_s is not None and stamp_s > self.last_scan_s:
+            self._periods.append(stamp_s - self.last_scan_s)
+        if len(self._periods) == 20 and self.rate_warning is None:
+            period = float(np.median(self._periods))
+            expected = self.contract.control_period_s
+            if abs(period - expected) > self.config.rate_tolerance * expected:
+                self.rate_warning = (
+                    f"scans arrive every {period * 1000:.0f} ms ({1 / period:.1f} Hz) but the "
+                    f"policy was trained for a {expected * 1000:.0f} ms control period "
+                    f"({1 / expected:.1f} Hz); its behaviour may differ from simulation"
+                )
+                logger.warning(self.rate_warning)
+
+    def on_scan(self, scan: Any, stamp_s: float) -> StepResult:
+        """Run one control step for a new scan received at ``stamp_s`` (caller's clock).
+
+        Never raises: any failure inside is a zero command with a fault.
+        """
+        try:
+            return self._on_scan(scan, stamp_s)
+        except Exception as exc:  # a bug must stop the robot, not the node
+            logger.exception("controller step failed")
+            return self._stop(Fault.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}", math.nan)
+
+    def _on_scan(self, scan: Any, stamp_in: Any) -> StepResult:
+        if self._shutdown:
+            stamp = result_stamp(stamp_in)
+            return self._result(ControllerState.SHUTDOWN, Fault.SHUTDOWN, "shut down", stamp)
+        stamp_s = stamp_in if type(stamp_in) is float else finite_or_none(stamp_in)
+        if stamp_s is None or not math.isfinite(stamp_s):
+            detail = invalid_detail("scan stamp", stamp_in)
+            return self._stop(Fault.STAMP_INVALID, detail, result_stamp(stamp_in))
+        self._track_rate(stamp_s)
+        self.last_scan_s = stamp_s
+        expected = self.config.expected_frame
+        if expected:
+            frame = _scan_frame(scan)
+            if frame != expected:
+                return self._stop(
+                    Fault.WRONG_FRAME,
+                    f"scan frame_id is {frame!r}, expected {expected!r}",
+                    stamp_s,
+                )
+        try:
+            sectors = compute_sectors(scan, self.spec)
+            geometry_error = self._check_geometry(scan, _n_beams(scan.ranges))
+        except MaplessRuntimeError as exc:
+            return self._stop(Fault.SCAN_INVALID, str(exc), stamp_s)
+        pose, goal = self.pose, self.goal
+        # The distance of goal_in_robot_frame (same np.hypot), without its array overhead.
+        goal_distance = (
+            float(np.hypot(goal[0] - pose[0], goal[1] - pose[1]))
+            if pose is not None and goal is not None
+            else math.nan
+        )
+        state, fault, detail = fault_ladder(
+            self.config,
+            geometry_error=geometry_error,
+            scan_fault=bool(sectors.fault),
+            goal_set=goal is not None,
+            goal_error=self.goal_error,
+            pose_known=pose is not None,
+            odom_error=self.odom_error,
+            odom_age_s=stamp_s - self.odom_stamp_s,
+            goal_distance_m=goal_distance,
+        )
+        if state is not ControllerState.RUNNING:
+            extra: dict[str, Any] = {"sectors": sectors}
+            if state is ControllerState.GOAL_REACHED:
+                extra["goal_distance_m"] = goal_distance
+            return self._result(state, fault, detail, stamp_s, **extra)
+        assert pose is not None and goal is not None
+        obs = build_state(sectors.distances, pose, goal, self.prev_action, self.contract)
+        t0 = time.perf_counter()
+        try:
+            raw = np.asarray(self.policy.act(obs), dtype=np.float32).reshape(-1)
+        except Exception as exc:  # any policy failure must stop the robot
+            return self._stop(
+                Fault.POLICY_ERROR,
+                f"{type(exc).__name__}: {exc}",
+                stamp_s,
+                sectors=sectors,
+                obs=obs,
+                goal_distance_m=goal_distance,
+            )
+        inference_s = time.perf_counter() - t0
+        if raw.shape != (2,) or not (math.isfinite(raw[0]) and math.isfinite(raw[1])):
+            return self._stop(
+                Fault.POLICY_ERROR,
+                f"policy returned {raw!r}; expected 2 finite numbers",
+                stamp_s,
+                sectors=sectors,
+                obs=obs,
+                goal_distance_m=goal_distance,
+                inference_s=inference_s,
+            )
+        action = raw.astype(np.float64)
+        if self.config.accel_limit:
+            action = self._limit_acceleration(action, stamp_s)
+        command = actions_to_commands(action, self.robot)
+        self.prev_action = np.array(command.action, dtype=np.float64)
+        self._prev_command_s = stamp_s
+        return self._result(
+            ControllerState.RUNNING,
+            Fault.NONE,
+            "",
+            stamp_s,
+            command=command,
+            sectors=sectors,
+            obs=obs,
+            raw_action=raw,
+            goal_distance_m=goal_distance,
+            inference_s=inference_s,
+        )
+
+    # ------------------------------------------------------------------ batches (replay)
+
+    #: Many scans of one geometry at once, with the results of one :meth:`on_scan` per scan:
+    #: bag replay's path, kept in :mod:`mapless.runtime.controller.batch`.
+    on_scan_batch = batch.on_scan_batch
+
+    def _limit_acceleration(
+        self, action: npt.NDArray[np.float64], stamp_s: float
+    ) -> npt.NDArray[np.float64]:
+        dt = self.contract.control_period_s
+        if self._prev_command_s is not None and stamp_s > self._prev_command_s:
+            dt = min(stamp_s - self._prev_command_s, 2.0 * dt)
+        max_delta = self.robot.max_wheel_accel_mps2 * dt / self.robot.max_wheel_speed_mps
+        clipped = np.clip(action, -1.0, 1.0)
+        limited: npt.NDArray[np.float64] = self.prev_action + np.clip(
+            clipped - self.prev_action, -max_delta, max_delta
+        )
+        return limited
+
+    def watchdog(self, now_s: float) -> StepResult | None:
+        """Call periodically: a zero-command result while scans are missing or stale, else None."""
+        if self._shutdown:
+            return None
+        now = finite_or_none(now_s)
+        if now is None:
+            return self._stop(Fault.STAMP_INVALID, invalid_detail("watchdog time", now_s), math.nan)
+        if self.last_scan_s is None:
+            return self._stop(Fault.SCAN_TIMEOUT, "no scan received yet", now)
+        age = now - self.last_scan_s
+        limit = self.config.scan_timeout_s
+        if age > limit:
+            return self._stop(Fault.SCAN_TIMEOUT, f"no scan for {age:.2f} s (limit {limit} s)", now)
+        if age < -limit:  # a scan stamped in the future must not silence the watchdog
+            detail = (
+                f"the latest scan is stamped {-age:.3g} s after the watchdog's clock (limit "
+                f"{limit} s): the scan and watchdog clocks disagree"
+            )
+            return self._stop(Fault.SCAN_TIMEOUT, detail, now)
+        return None
+
+    def shutdown(self, now_s: float = 0.0) -> StepResult:
+        """Stop for good: returns the zero command to publish before exiting."""
+        self._shutdown = True
+        return self._result(ControllerState.SHUTDOWN, Fault.SHUTDOWN, "shutting down", now_s)
