@@ -345,6 +345,12 @@ class BatchSim:
         if c.fixed_start_goal:
             start = start or PAPER_FIXED_START
             goal = goal or PAPER_FIXED_GOAL
+        if layout.map_frame[2] != 0.0:
+            # fixed poses are given in the map frame; the layout is the image's frame
+            if start is not None:
+                start = layout.from_map_frame(*start)
+            if goal is not None:
+                goal = layout.from_map_frame(*goal)[:2]
         start_pose, goal_xy = sampler.sample(
             np.random.default_rng(int(seeds[_S_STARTGOAL])), start=start, goal=goal
         )

@@ -101,6 +101,9 @@ class Layout:
             exactly by :meth:`clear`.
         grid_origin: world (x, y) of cell (0, 0)'s lower-left corner.
         grid_res: cell size in metres.
+        map_frame: for maps, the map_server origin (x, y, yaw): the layout is the image's
+            own frame, which is the map frame rotated by ``yaw`` about (x, y). (0, 0, 0)
+            for every other world.
     """
 
     name: str
@@ -112,7 +115,36 @@ class Layout:
     free: Bool = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
     grid_origin: tuple[float, float] = (0.0, 0.0)
     grid_res: float = 0.05
+    map_frame: tuple[float, float, float] = (0.0, 0.0, 0.0)
     _clear_cache: dict[float, Bool] = field(default_factory=dict, repr=False)
+
+    def from_map_frame(self, x: float, y: float, yaw: float = 0.0) -> tuple[float, float, float]:
+        """A pose given in the map frame, in the layout's frame (see ``map_frame``)."""
+        ox, oy, oyaw = self.map_frame
+        if oyaw == 0.0:
+            return (x, y, yaw)
+        c, s = math.cos(oyaw), math.sin(oyaw)
+        dx, dy = x - ox, y - oy
+        rel = yaw - oyaw
+        return (
+            ox + c * dx + s * dy,
+            oy - s * dx + c * dy,
+            math.atan2(math.sin(rel), math.cos(rel)),
+        )
+
+    def to_map_frame(self, x: float, y: float, yaw: float = 0.0) -> tuple[float, float, float]:
+        """A pose in the layout's frame, in the map frame (inverse of :meth:`from_map_frame`)."""
+        ox, oy, oyaw = self.map_frame
+        if oyaw == 0.0:
+            return (x, y, yaw)
+        c, s = math.cos(oyaw), math.sin(oyaw)
+        dx, dy = x - ox, y - oy
+        rel = yaw + oyaw
+        return (
+            ox + c * dx - s * dy,
+            oy + s * dx + c * dy,
+            math.atan2(math.sin(rel), math.cos(rel)),
+        )
 
     def cell_centers(self) -> F64:
         """(H, W, 2) world coordinates of every grid cell's centre."""

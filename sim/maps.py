@@ -67,10 +67,16 @@ class OccupancyMap:
 def _parse_yaml(text: str, path: str) -> dict[str, Any]:
     try:
         import yaml  # PyYAML, if installed
-
-        data = yaml.safe_load(text)
     except ImportError:
-        data = _tiny_yaml(text, path)
+        data: Any = _tiny_yaml(text, path)
+    else:
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, "problem_mark", None)
+            where = f" line {mark.line + 1}" if mark is not None else ""
+            problem = getattr(exc, "problem", None) or type(exc).__name__
+            raise SimError(f"map YAML {path!r}{where}: not valid YAML ({problem})") from None
     if not isinstance(data, dict):
         raise SimError(f"map YAML {path!r} must be a mapping of keys to values")
     return data
@@ -116,13 +122,16 @@ def pixels_to_occupancy(
     mode: str,
     alpha: npt.NDArray[Any] | None = None,
 ) -> npt.NDArray[np.int8]:
-    """map_server's pixel → occupancy rule. ``pixels`` is greyscale 0..255, image row order."""
+    """map_server's pixel → occupancy rule. ``pixels`` is the brightness on a 0..255 scale
+    (fractional for 16-bit images), image row order; ``alpha`` (scale mode) marks
+    non-opaque pixels unknown."""
     if mode not in MODES:
         raise SimError(f"map mode must be one of {MODES}, got {mode!r}")
     v = np.asarray(pixels, dtype=np.float64)
     occ = np.full(v.shape, -1, dtype=np.int16)
     if mode == "raw":
-        raw = v.astype(np.int16)
+        # raw: the value itself (0..100), whatever negate says; anything above is unknown
+        raw = np.rint(v).astype(np.int16)
         occ = np.where(raw <= 100, raw, -1).astype(np.int16)
     else:
         p = v / 255.0 if negate else (255.0 - v) / 255.0
@@ -137,62 +146,123 @@ def pixels_to_occupancy(
     return occ.astype(np.int8)
 
 
-def load_map_yaml(path: str | Path) -> OccupancyMap:
-    """Read a map_server YAML and its image.
+#: PIL modes of 16-bit greyscale images (PGM with maxval > 255, 16-bit PNG).
+_MODES_16BIT = ("I;16", "I;16B", "I;16L", "I;16N", "I")
+
+
+def read_map_image(
+    image: Path, mode: str
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[Any] | None]:
+    """Brightness of every pixel on a 0..255 scale (image row order) and, for images with
+    an alpha channel, the alpha (0..255).
+
+    As map_server does: the mean of the colour channels; 16-bit greyscale divided by
+    65535 (so a 16-bit and an 8-bit image of the same picture give the same map); in
+    trinary mode an alpha channel is averaged in with the colours.
 
     Raises:
-        SimError: missing file or field, unsupported mode, unreadable image.
+        SimError: the file is not an image PIL can read, or has an unsupported pixel type.
+    """
+    from PIL import Image
+
+    try:
+        with Image.open(image) as img:
+            img.load()
+            kind = img.mode
+            if kind in _MODES_16BIT:
+                grey = np.asarray(img, dtype=np.float64) * (255.0 / 65535.0)
+                return grey, None
+            if kind == "P":
+                pixels = img.convert("RGBA" if "transparency" in img.info else "RGB")
+            elif kind in ("1", "L"):
+                pixels = img.convert("L")
+            elif kind in ("LA", "La", "PA", "RGBa"):
+                pixels = img.convert("RGBA")
+            elif kind in ("RGB", "RGBA"):
+                pixels = img
+            else:
+                raise SimError(
+                    f"map image {str(image)!r}: pixel type {kind!r} is not supported "
+                    "(use 8- or 16-bit greyscale, RGB or RGBA)"
+                )
+            arr = np.asarray(pixels, dtype=np.float64)
+    except OSError as exc:
+        raise SimError(f"map image {str(image)!r} cannot be read: {exc}") from None
+    if arr.ndim == 2:
+        return arr, None
+    colour = arr[..., :3].mean(axis=2)
+    if arr.shape[2] < 4:
+        return colour, None
+    alpha = arr[..., 3]
+    if mode == "trinary":
+        return (arr[..., :3].sum(axis=2) + alpha) / 4.0, alpha
+    return colour, alpha
+
+
+def _field(data: dict[str, Any], key: str, path: Path, default: Any = None) -> float:
+    """A numeric YAML field as a float, or a one-line SimError naming the file and field."""
+    value = data.get(key, default)
+    if value is None:
+        raise SimError(f"map YAML {str(path)!r} has no {key!r} field (map_server requires it)")
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise SimError(f"map YAML {str(path)!r}: {key} must be a number, got {value!r}")
+    out = float(value)
+    if not math.isfinite(out):
+        raise SimError(f"map YAML {str(path)!r}: {key} must be finite, got {value!r}")
+    return out
+
+
+def load_map_yaml(path: str | Path) -> OccupancyMap:
+    """Read a map_server YAML and its image (PGM, PNG or any format PIL reads; 8 or 16 bit).
+
+    Raises:
+        SimError: missing file or field, a field of the wrong type, unsupported mode,
+            unreadable image. The message is one line naming the file and the field.
     """
     p = Path(path)
     if not p.is_file():
         raise SimError(f"map YAML {str(p)!r} does not exist")
-    data = _parse_yaml(p.read_text(encoding="utf-8"), str(p))
-    for key in ("image", "resolution", "origin"):
-        if key not in data:
-            raise SimError(f"map YAML {str(p)!r} has no {key!r} field (map_server requires it)")
-    image = Path(str(data["image"]))
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SimError(f"map YAML {str(p)!r} cannot be read: {exc}") from None
+    data = _parse_yaml(text, str(p))
+    if "image" not in data:
+        raise SimError(f"map YAML {str(p)!r} has no 'image' field (map_server requires it)")
+    if not isinstance(data["image"], str) or not data["image"]:
+        raise SimError(f"map YAML {str(p)!r}: image must be a file name, got {data['image']!r}")
+    image = Path(data["image"])
     if not image.is_absolute():
         image = p.parent / image
     if not image.is_file():
         raise SimError(f"map YAML {str(p)!r} names image {str(image)!r}, which does not exist")
+    resolution = _field(data, "resolution", p)
+    if resolution <= 0:
+        raise SimError(f"map YAML {str(p)!r}: resolution must be > 0, got {resolution!r}")
+    if "origin" not in data:
+        raise SimError(f"map YAML {str(p)!r} has no 'origin' field (map_server requires it)")
     origin = data["origin"]
     if not (isinstance(origin, list) and len(origin) == 3):
         raise SimError(f"map YAML {str(p)!r}: origin must be [x, y, yaw], got {origin!r}")
-    ox, oy, oyaw = (float(v) for v in origin)
-    if abs(oyaw) > 1e-9:
-        raise SimError(
-            f"map YAML {str(p)!r}: origin yaw {oyaw} is not supported (only axis-aligned maps)"
-        )
-    resolution = float(data["resolution"])
-    if not (resolution > 0 and math.isfinite(resolution)):
-        raise SimError(f"map YAML {str(p)!r}: resolution must be > 0, got {resolution!r}")
-    mode = str(data.get("mode", "trinary"))
-    negate = bool(int(data.get("negate", 0)))
-    occupied = float(data.get("occupied_thresh", 0.65))
-    free = float(data.get("free_thresh", 0.196))
+    ox, oy, oyaw = (_field({"origin": v}, "origin", p) for v in origin)
+    mode = data.get("mode", "trinary")
+    if mode not in MODES:
+        raise SimError(f"map YAML {str(p)!r}: mode must be one of {MODES}, got {mode!r}")
+    negate_value = data.get("negate", 0)
+    if negate_value not in (0, 1, True, False):
+        raise SimError(f"map YAML {str(p)!r}: negate must be 0 or 1, got {negate_value!r}")
+    negate = bool(negate_value)
+    occupied = _field(data, "occupied_thresh", p, 0.65)
+    free = _field(data, "free_thresh", p, 0.196)
     if not (0 <= free < occupied <= 1):
         raise SimError(
             f"map YAML {str(p)!r}: need 0 <= free_thresh < occupied_thresh <= 1, got "
-            f"{free}, {occupied}"
+            f"free_thresh {free}, occupied_thresh {occupied}"
         )
-    try:
-        from PIL import Image
-
-        with Image.open(image) as img:
-            alpha = None
-            if img.mode in ("RGBA", "LA"):
-                alpha = np.asarray(img.getchannel("A"))
-            if img.mode in ("I;16", "I"):
-                arr = np.asarray(img, dtype=np.float64)
-                grey = arr * (255.0 / max(float(arr.max()), 1.0))
-            else:
-                grey = np.asarray(img.convert("RGB"), dtype=np.float64).mean(axis=2)
-    except OSError as exc:
-        raise SimError(f"map image {str(image)!r} cannot be read: {exc}") from None
-    if mode == "raw":
-        with Image.open(image) as img:
-            grey = np.asarray(img.convert("L"), dtype=np.float64)
-    occ = pixels_to_occupancy(np.rint(grey), negate, occupied, free, mode, alpha)
+    grey, alpha = read_map_image(image, mode)
+    if mode != "scale":
+        alpha = None
+    occ = pixels_to_occupancy(grey, negate, occupied, free, mode, alpha)
     return OccupancyMap(
         occupancy=np.ascontiguousarray(occ[::-1]),
         resolution=resolution,
@@ -251,19 +321,36 @@ def grid_edges(
 
 
 def map_layout(occ_map: OccupancyMap, name: str | None = None) -> Layout:
-    """A :class:`Layout` whose obstacles are all non-traversable cells of the map."""
-    free = occ_map.traversable
-    if not free.any():
+    """A :class:`Layout` whose obstacles are all non-traversable cells of the map.
+
+    The layout is in the map image's own frame: cell (0, 0)'s lower-left corner at the
+    origin's (x, y), rows along +y, columns along +x. A non-zero origin yaw (the map frame
+    rotated against the image) is kept in ``map_frame``: the policy sees only relative
+    geometry, and :meth:`Layout.from_map_frame` turns poses given in the map frame (fixed
+    starts and goals) into the layout. The grid is cropped to the known free space (plus one
+    cell), so large unknown areas outside a building cost nothing; outside the grid counts
+    as blocked, so the geometry is the same.
+    """
+    free_full = occ_map.traversable
+    if not free_full.any():
         raise SimError(f"map {occ_map.source!r} has no free cell (check negate and thresholds)")
-    ox, oy, _ = occ_map.origin
+    ox, oy, oyaw = occ_map.origin
     res = occ_map.resolution
+    rows = np.flatnonzero(free_full.any(axis=1))
+    cols = np.flatnonzero(free_full.any(axis=0))
+    h_full, w_full = free_full.shape
+    r0, r1 = max(int(rows[0]) - 1, 0), min(int(rows[-1]) + 2, h_full)
+    c0, c1 = max(int(cols[0]) - 1, 0), min(int(cols[-1]) + 2, w_full)
+    free = np.ascontiguousarray(free_full[r0:r1, c0:c1])
+    gx, gy = ox + c0 * res, oy + r0 * res
     h, w = free.shape
     return Layout(
         name=name or Path(occ_map.source).stem or "map",
-        bounds=(ox, oy, ox + w * res, oy + h * res),
-        edges=grid_edges(free, (ox, oy), res),
+        bounds=(gx, gy, gx + w * res, gy + h * res),
+        edges=grid_edges(free, (gx, gy), res),
         edges_are_collision=True,
         free=free,
-        grid_origin=(ox, oy),
+        grid_origin=(gx, gy),
         grid_res=res,
+        map_frame=(ox, oy, oyaw),
     )
