@@ -57,140 +57,6 @@ def _intervals(r_lo: F64, width: F64, inc: float) -> tuple[I64, I64, I64]:
     return lo, hi, wrap
 
 
-def cast_rays(
-    origins: F64,
-    base_angles: F64,
-    n_beams: int,
-    angle_increment: float,
-    seg_env: I64,
-    segments: F64,
-    circ_env: I64,
-    circles: F64,
-) -> F64:
-    """Distances from each world's sensor to the first surface along every beam.
-
-    Args:
-        origins: (N, 2) sensor positions in the world frame.
-        base_angles: (N,) world angle of beam 0 (robot yaw + mount yaw + angle_min).
-        n_beams: beams per scan; beam k points at base_angle + k·angle_increment.
-        angle_increment: > 0, radians.
-        seg_env: (M,) world index of each segment.
-        segments: (M, 4) ax, ay, bx, by; free side on the right of a→b.
-        circ_env: (C,) world index of each circle.
-        circles: (C, 3) cx, cy, radius.
-
-    Returns:
-        (N, n_beams) float64 distances, +inf where a beam hits nothing.
-    """
-    n = origins.shape[0]
-    out = np.full(n * n_beams, np.inf)
-    k = np.arange(n_beams, dtype=np.float64) * angle_increment
-    ck = np.cos(k)
-    sk = np.sin(k)
-    cb = np.cos(base_angles)
-    sb = np.sin(base_angles)
-
-    if seg_env.size:
-        ox = origins[seg_env, 0]
-        oy = origins[seg_env, 1]
-        c = cb[seg_env]
-        s = sb[seg_env]
-        ax0 = segments[:, 0] - ox
-        ay0 = segments[:, 1] - oy
-        bx0 = segments[:, 2] - ox
-        by0 = segments[:, 3] - oy
-        # into the frame of beam 0
-        ax = c * ax0 + s * ay0
-        ay = c * ay0 - s * ax0
-        bx = c * bx0 + s * by0
-        by = c * by0 - s * bx0
-        ex = bx - ax
-        ey = by - ay
-        num = ax * ey - ay * ex  # cross(A, e) < 0 when the sensor is on the free side
-        front = np.flatnonzero(num < 0.0)
-        if front.size:
-            ax, ay, bx, by, ex, ey, num = (v[front] for v in (ax, ay, bx, by, ex, ey, num))
-            th_a = np.arctan2(ay, ax)
-            th_b = np.arctan2(by, bx)
-            r_lo = np.mod(th_b, TWO_PI)
-            width = np.mod(th_a - th_b, TWO_PI)
-            lo, hi, wrap = _intervals(r_lo, width, angle_increment)
-            prim, beam = _pairs(lo, hi, n_beams)
-            if wrap.size:
-                prim = np.concatenate((np.arange(front.size), wrap))[prim]
-            denom = ck[beam] * ey[prim] - sk[beam] * ex[prim]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = num[prim] / denom
-            t = np.where(t >= 0.0, t, np.inf)
-            flat = seg_env[front][prim] * n_beams + beam
-            np.minimum.at(out, flat, t)
-
-    if circ_env.size:
-        ox = origins[circ_env, 0]
-        oy = origins[circ_env, 1]
-        c = cb[circ_env]
-        s = sb[circ_env]
-        x0 = circles[:, 0] - ox
-        y0 = circles[:, 1] - oy
-        cx = c * x0 + s * y0
-        cy = c * y0 - s * x0
-        rad = circles[:, 2]
-        dist = np.hypot(cx, cy)
-        outside = np.flatnonzero((dist > rad) & (rad > 0.0))
-        if outside.size:
-            cx, cy, rad, dist = cx[outside], cy[outside], rad[outside], dist[outside]
-            half = np.arcsin(rad / dist)
-            r_lo = np.mod(np.arctan2(cy, cx) - half, TWO_PI)
-            lo, hi, wrap = _intervals(r_lo, 2.0 * half, angle_increment)
-            prim, beam = _pairs(lo, hi, n_beams)
-            if wrap.size:
-                prim = np.concatenate((np.arange(outside.size), wrap))[prim]
-            pcx = cx[prim]
-            pcy = cy[prim]
-            proj = ck[beam] * pcx + sk[beam] * pcy
-            perp = ck[beam] * pcy - sk[beam] * pcx
-            r = rad[prim]
-            t = proj - np.sqrt(np.maximum(r * r - perp * perp, 0.0))
-            t = np.where(t >= 0.0, t, np.inf)
-            flat = circ_env[outside][prim] * n_beams + beam
-            np.minimum.at(out, flat, t)
-
-    return out.reshape(n, n_beams)
-
-
-def clearance(
-    points: F64,
-    point_env: I64,
-    seg_env: I64,
-    segments: F64,
-    circ_env: I64,
-    circles: F64,
-    n_envs: int,
-) -> F64:
-    """Distance from each world's point to the nearest surface, (N,); +inf if none.
-
-    Args:
-        points: (N, 2) one point per world.
-    """
-    del point_env
-    out = np.full(n_envs, np.inf)
-    if seg_env.size:
-        px = points[seg_env, 0]
-        py = points[seg_env, 1]
-        ax = segments[:, 0]
-        ay = segments[:, 1]
-        ex = segments[:, 2] - ax
-        ey = segments[:, 3] - ay
-        ll = ex * ex + ey * ey
-        u = np.clip(((px - ax) * ex + (py - ay) * ey) / np.maximum(ll, 1e-18), 0.0, 1.0)
-        d = np.hypot(px - (ax + u * ex), py - (ay + u * ey))
-        np.minimum.at(out, seg_env, d)
-    if circ_env.size:
-        d = np.hypot(points[circ_env, 0] - circles[:, 0], points[circ_env, 1] - circles[:, 1])
-        np.minimum.at(out, circ_env, d - circles[:, 2])
-    return out
-
-
 _BEAM_CACHE: dict[tuple[int, float], npt.NDArray[np.float32]] = {}
 
 
@@ -230,11 +96,16 @@ def cast_rays_padded(
     segments: F64,
     circles: F64,
 ) -> npt.NDArray[np.float32]:
-    """:func:`cast_rays` for per-world padded geometry (the simulator's fast path).
+    """Distances from each world's sensor to the first surface along every beam.
 
     Args:
-        segments: (N, S, 4) per world; unused slots are degenerate (a == b), never hit.
-        circles: (N, C, 3) per world; unused slots have radius 0.
+        origins: (N, 2) sensor positions in the world frame.
+        base_angles: (N,) world angle of beam 0 (robot yaw + mount yaw + angle_min).
+        n_beams: beams per scan; beam k points at base_angle + k·angle_increment.
+        angle_increment: > 0, radians.
+        segments: (N, S, 4) per world: ax, ay, bx, by, free side on the right of a→b;
+            unused slots are degenerate (a == b), never hit.
+        circles: (N, C, 3) per world: cx, cy, radius; unused slots have radius 0.
 
     Returns:
         (N, n_beams) float32 distances, +inf where nothing is hit. Interval bookkeeping is

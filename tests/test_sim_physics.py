@@ -11,8 +11,9 @@ from hypothesis import strategies as st
 
 from mapless.runtime.contract import compute_sectors_batch
 from mapless.sim.env import make_env
-from mapless.sim.raycast import cast_rays
+from mapless.sim.raycast import FEW_WORLDS, cast_rays_padded
 from mapless.sim.sensors import LDS01, LDS01_FRONTAL
+from mapless.sim.world import FAR
 
 EASY_WALL = 2.5  # the easy room's inner wall faces are at x, y = ±2.5
 PILLARS = np.array([[1.6, 1.6, 0.12], [-1.6, -1.5, 0.12]])
@@ -64,17 +65,26 @@ def test_lidar_ranges_match_closed_form_in_known_room(pose: tuple[float, float, 
 def test_raycaster_matches_brute_force(
     x: float, y: float, yaw: float, bx: float, by: float, w: float, h: float, rot: float
 ) -> None:
-    """Interval raycasting equals testing every beam against every segment (two-sided)."""
+    """The simulator's raycaster equals testing every beam against every segment (two-sided),
+    in both of its variants: one world (few numpy calls) and many worlds (compacting)."""
     from mapless.sim.layout import box, polygon_edges, walls_around
 
     polys = [*walls_around((-2.0, -2.0, 2.0, 2.0)), box(bx + 2.5, by, w, h, rot)]
     edges = polygon_edges(polys)
     n = 360
     inc = 2 * math.pi / n
-    got = cast_rays(
-        np.array([[x, y]]), np.array([yaw]), n, inc,
-        np.zeros(len(edges), np.int64), edges, np.zeros(1, np.int64), np.array([[bx, by, 0.2]]),
-    )[0]  # fmt: skip
+    circles = np.array([[[bx, by, 0.2], [FAR, FAR, 0.0]]])  # with an unused (padding) slot
+    segments = np.concatenate([edges, np.full((3, 4), FAR)])[None]  # and unused segments
+    got = cast_rays_padded(np.array([[x, y]]), np.array([yaw]), n, inc, segments, circles)[0]
+    # many worlds: the same scene in every world, plus an empty world
+    m = FEW_WORLDS + 2
+    segs_m = np.repeat(segments, m, axis=0)
+    circs_m = np.repeat(circles, m, axis=0)
+    segs_m[-1] = FAR
+    circs_m[-1, :, 2] = 0.0
+    many = cast_rays_padded(np.tile([[x, y]], (m, 1)), np.full(m, yaw), n, inc, segs_m, circs_m)
+    assert np.isinf(many[-1]).all()
+    np.testing.assert_array_equal(many[:-1], np.tile(got, (m - 1, 1)))
     if math.hypot(x - bx, y - by) <= 0.2:
         return  # sensor inside the circle: not a valid scene
     ang = yaw + inc * np.arange(n)
@@ -104,7 +114,7 @@ def test_raycaster_matches_brute_force(
     inside_box = bool(points_in_polygons(np.array([[x, y]]), polys).any())
     if inside_box:
         return
-    np.testing.assert_allclose(got[~grazing], best[~grazing], atol=1e-7)
+    np.testing.assert_allclose(got[~grazing], best[~grazing], atol=2e-6)
 
 
 def test_frontal_profile_gives_the_same_sectors_as_full_lds01() -> None:

@@ -74,12 +74,12 @@ def test_moving_obstacles_move_are_seen_and_collide() -> None:
     )
     env.reset(seed=0)
     sim = env.sim
-    sim.mov_a[0, 0] = (1.2, 0.0)
-    sim.mov_b[0, 0] = (-1.2, 0.0)
-    sim.mov_len[0, 0] = 2.4
-    sim.mov_s[0, 0] = 0.0
-    sim.mov_dir[0, 0] = 1.0
-    sim._update_moving_pos(np.array([0]))
+    sim.world.mov_a[0, 0] = (1.2, 0.0)
+    sim.world.mov_b[0, 0] = (-1.2, 0.0)
+    sim.world.mov_len[0, 0] = 2.4
+    sim.world.mov_s[0, 0] = 0.0
+    sim.world.mov_dir[0, 0] = 1.0
+    sim.world.update_moving_pos(np.array([0]))
     for k in range(40):  # noqa: B007 (k is the step count after the loop)
         *_, term, _trunc, info = env.step(np.zeros(2, np.float32))
         if term:
