@@ -19,14 +19,17 @@ import argparse
 import json
 import logging
 import math
+import os
 import sys
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from mapless.bench.latency import make_scans, stats_us
-from mapless.sim.ros_bridge import NodeProcess, RosEndpoint, make_scan, random_domain_id
+from mapless.runtime.ros.launch import NodeProcess, random_domain_id
+from mapless.sim.ros_bridge import SimRobotEndpoint, make_scan
 
 logger = logging.getLogger(__name__)
 
@@ -46,7 +49,7 @@ def measure_node(
     inside = np.empty(scans)
     not_running = 0
     lost = 0
-    with NodeProcess(model, domain, params) as node, RosEndpoint(domain) as endpoint:
+    with NodeProcess(model, domain, params) as node, SimRobotEndpoint(domain) as endpoint:
         endpoint.wait_for_node(60.0, node)
         endpoint.publish_odom(0.0, 0.0, 0.0)
         endpoint.spin_for(0.2)
@@ -102,6 +105,75 @@ def measure_node(
         "what": "publish(LaserScan) in the benchmark process -> mapless node process (own "
         "process, onnxruntime 1 thread) -> /cmd_vel subscription callback in the benchmark "
         "process; localhost DDS, sensor-data QoS for scans, reliable for commands",
+    }
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {}
+    a = np.asarray(values, dtype=np.float64)
+    return {
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+        "n": float(a.size),
+    }
+
+
+def measure_node_latency(
+    model_path: str | os.PathLike[str],
+    n_scans: int = 300,
+    rate_hz: float = 5.0,
+    *,
+    domain_id: int | None = None,
+    seed: int = 0,
+    node_params: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The node's latency at a LiDAR's rate, over localhost DDS.
+
+    Publishes odometry and a random 360-beam LDS-01-shaped scan ``n_scans`` times at
+    ``rate_hz`` (the node idles in between, as on a robot), with a goal far away so that the
+    policy runs on every scan.
+
+    Returns:
+        ``latency_ms`` (inside the node: scan received → command published), ``inference_ms``
+        (the policy call) and ``round_trip_ms`` (this process publishes the scan → receives
+        the node's status, i.e. including DDS both ways), each as p50/p99/max/n; plus
+        ``running`` (how many answers ran the policy), ``n_scans``, ``rate_hz``.
+    """
+    rng = np.random.default_rng(seed)
+    domain = random_domain_id() if domain_id is None else domain_id
+    params: dict[str, Any] = {"goal_x": 30.0, "goal_y": 10.0, **(node_params or {})}
+    increment = 2 * math.pi / 360
+    answers: list[dict[str, Any]] = []
+    round_trip: list[float] = []
+    with SimRobotEndpoint(domain) as ep, NodeProcess(model_path, domain, params) as node:
+        ep.wait_for_node(process=node)
+        period = 1.0 / rate_hz
+        t_next = time.monotonic() + period
+        for k in range(n_scans):
+            ep.spin_for(max(0.0, t_next - time.monotonic()))
+            t_next += period
+            ranges = rng.uniform(0.15, 3.5, 360)
+            ranges[rng.random(360) < 0.1] = np.inf
+            ep.publish_odom(0.0, 0.0, 0.0)
+            stamp = 1.0 + k
+            scan = make_scan(ranges, 0.0, increment, 0.12, 3.5, stamp_s=stamp)
+            start = len(ep.statuses)
+            t_pub = time.monotonic()
+            ep.publish_scan(scan)
+            status = ep.wait_for_scan_answer(stamp, timeout_s=2.0)
+            t_recv = next(t for t, s in ep.statuses[start:] if s is status)
+            round_trip.append(1000.0 * (t_recv - t_pub))
+            answers.append(status)
+    running = [s for s in answers if s["state"] == "running"]
+    return {
+        "latency_ms": _stats([float(s["latency_ms"]) for s in answers]),
+        "inference_ms": _stats([float(s["inference_ms"]) for s in running]),
+        "round_trip_ms": _stats(round_trip),
+        "running": len(running),
+        "n_scans": n_scans,
+        "rate_hz": rate_hz,
     }
 
 

@@ -27,7 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("mapless.export.cli", "export a checkpoint to ONNX and verify it"),
     "inspect": ("mapless.export.inspect", "show an ONNX policy's contract and check it"),
     "replay": ("mapless.runtime.replay_cli", "run a policy on recorded bags, offline"),
-    "node": ("mapless.runtime.ros_node", "run the ROS 2 node"),
+    "node": ("mapless.runtime.ros.cli", "run the ROS 2 node"),
 }
 
 #: ``mapless bench KIND`` -> (module, help)

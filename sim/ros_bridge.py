@@ -1,10 +1,10 @@
-"""The simulator over ROS 2: the other end of ``mapless node``, for tests and the demo.
+"""The simulator over ROS 2: the robot's end of ``mapless node``, for the demo and tests.
 
-:class:`RosEndpoint` is a robot seen from the node's side: it publishes ``LaserScan`` (sensor-
-data QoS), ``Odometry`` and ``PoseStamped`` goals, and records what the node publishes (the
-command on ``/cmd_vel``, the wheel velocities, the JSON status). :class:`NodeProcess` starts the
-node as a separate process (``mapless node ...``), as it runs on a robot.
-:func:`run_closed_loop` joins them with the simulator: each simulated scan and pose goes out
+:class:`SimRobotEndpoint` is the simulated robot as the node sees it: it publishes
+``LaserScan`` (sensor-data QoS), ``Odometry``, ``PoseStamped`` goals and ``nav_msgs/Path``
+plans, and records what the node publishes (the command on ``cmd_vel``, the wheel velocities,
+the JSON status). :func:`closed_loop` joins it with the simulator and a node started in its own
+process (:class:`mapless.runtime.ros.launch.NodeProcess`): each simulated scan and pose goes out
 over localhost DDS, the node answers with wheel velocities, and those drive the simulated robot
 until it reaches the goal, collides or runs out of time.
 
@@ -12,8 +12,9 @@ The loop is lock-step and runs faster than real time by default: the bridge publ
 waits for the node's answer to *that* scan (matched by the scan's stamp, which the node echoes
 in its status) and only then advances the simulation by one control period.
 
-This module imports rclpy (the ``ros`` extra); the simulator is imported only by
-:func:`run_closed_loop`.
+The test harness built on it lives in ``tests/ros_support.py``; the node benchmark in
+:mod:`mapless.bench.node_latency`. This module imports rclpy (the ``ros`` extra); the simulator
+is imported only by :func:`closed_loop`.
 """
 
 from __future__ import annotations
@@ -22,21 +23,17 @@ import json
 import logging
 import math
 import os
-import random
 import signal
-import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import Odometry, Path
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -46,17 +43,10 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64MultiArray, String
 
 from mapless.runtime.contract import wheel_radps_to_actions
+from mapless.runtime.ros.launch import LOCALHOST_ENV, NodeProcess, random_domain_id
 from mapless.sim.errors import SimError
 
 logger = logging.getLogger(__name__)
-
-#: Environment every DDS participant of ours runs with: discovery stays on this machine.
-LOCALHOST_ENV = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
-
-
-def random_domain_id() -> int:
-    """A ROS domain id in 1..100, so concurrent test runs on one machine do not hear each other."""
-    return random.SystemRandom().randint(1, 100)
 
 
 def _stamp(seconds: float) -> tuple[int, int]:
@@ -89,14 +79,15 @@ def make_scan(
     return msg
 
 
-class RosEndpoint:
+class SimRobotEndpoint:
     """Publishes scans, odometry and goals; records the node's commands and status.
 
     Args:
         domain_id: the ROS domain (the node must use the same one).
         cmd_vel_stamped: subscribe to TwistStamped instead of Twist on the command topic.
-        topics: overrides of the default topic names (keys: scan, odom, goal, cmd_vel, wheel,
-            status).
+        topics: overrides of the default topic names (keys: scan, odom, goal, plan, cmd_vel,
+            wheel, status).
+        namespace: the node's namespace (``-r __ns:=/robot1``): prefixes every default topic.
 
     Attributes:
         commands: (receive time, linear_x, angular_z) per /cmd_vel message, in arrival order.
@@ -109,6 +100,7 @@ class RosEndpoint:
         "scan": "/scan",
         "odom": "/odom",
         "goal": "/goal_pose",
+        "plan": "/mapless/plan",
         "cmd_vel": "/cmd_vel",
         "wheel": "/wheel_velocity_controller/commands",
         "status": "/mapless/status",
@@ -121,10 +113,12 @@ class RosEndpoint:
         cmd_vel_stamped: bool = False,
         topics: Mapping[str, str] | None = None,
         name: str = "mapless_bridge",
+        namespace: str = "",
     ) -> None:
         for key, value in LOCALHOST_ENV.items():
             os.environ.setdefault(key, value)
-        self.topics = {**self.TOPICS, **(topics or {})}
+        prefix = "/" + namespace.strip("/") if namespace.strip("/") else ""
+        self.topics = {**{k: prefix + v for k, v in self.TOPICS.items()}, **(topics or {})}
         self.context = Context()
         rclpy.init(
             context=self.context,
@@ -141,6 +135,7 @@ class RosEndpoint:
         self.scan_pub = self.node.create_publisher(LaserScan, t["scan"], qos_profile_sensor_data)
         self.odom_pub = self.node.create_publisher(Odometry, t["odom"], reliable)
         self.goal_pub = self.node.create_publisher(PoseStamped, t["goal"], reliable)
+        self.plan_pub = self.node.create_publisher(Path, t["plan"], reliable)
         self.commands: list[tuple[float, float, float]] = []
         self.command_frames: list[str] = []
         self.wheels: list[tuple[float, list[float]]] = []
@@ -187,7 +182,7 @@ class RosEndpoint:
 
     def connected(self) -> bool:
         """True once the node subscribes to our topics and publishes to our subscriptions."""
-        pubs = (self.scan_pub, self.odom_pub, self.goal_pub)
+        pubs = (self.scan_pub, self.odom_pub, self.goal_pub, self.plan_pub)
         return all(p.get_subscription_count() > 0 for p in pubs) and all(
             s.get_publisher_count() > 0 for s in self._subs
         )
@@ -292,6 +287,21 @@ class RosEndpoint:
         msg.pose.orientation.w = 1.0
         self.goal_pub.publish(msg)
 
+    def publish_path(
+        self, points: Sequence[Sequence[float]] | np.ndarray, frame_id: str = "odom"
+    ) -> None:
+        """Publish a nav_msgs/Path through ``points`` (x, y), as a global planner does."""
+        msg = Path()
+        msg.header.frame_id = frame_id
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        for x, y in np.asarray(points, dtype=np.float64).reshape(-1, 2):
+            pose = PoseStamped()
+            pose.header = msg.header
+            pose.pose.position.x, pose.pose.position.y = float(x), float(y)
+            pose.pose.orientation.w = 1.0
+            msg.poses.append(pose)
+        self.plan_pub.publish(msg)
+
     # -- queries
 
     def scan_statuses(self) -> list[dict[str, Any]]:
@@ -322,106 +332,11 @@ class RosEndpoint:
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
 
-    def __enter__(self) -> RosEndpoint:
+    def __enter__(self) -> SimRobotEndpoint:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _param_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise SimError(f"ROS parameters given on the command line must be finite: {value}")
-        return repr(value)
-    if isinstance(value, int):
-        return str(value)
-    text = str(value)
-    return text if text else "''"
-
-
-def node_command(model_path: str | os.PathLike[str], params: Mapping[str, Any]) -> list[str]:
-    """The command line that starts ``mapless node`` with ROS parameters ``params``.
-
-    It is the console script next to this interpreter when it exists (what a user types), so
-    ros-wheels-bootstrapper's re-exec at first start is exercised as on a robot.
-    """
-    script = Path(sys.executable).with_name("mapless")
-    base = [str(script), "node"] if script.exists() else [sys.executable, "-m", _NODE_MODULE]
-    args = [*base, "--model", str(model_path)]
-    if params:
-        args.append("--ros-args")
-        for key, value in params.items():
-            args += ["-p", f"{key}:={_param_value(value)}"]
-    return args
-
-
-_NODE_MODULE = "mapless.runtime.ros_node"
-
-
-class NodeProcess:
-    """``mapless node`` in its own process, with its output captured to a log file.
-
-    The child starts with a clean ROS library environment (no ``LD_LIBRARY_PATH`` or bootstrap
-    guard inherited from this process), as it would from a shell on the robot.
-    """
-
-    def __init__(
-        self,
-        model_path: str | os.PathLike[str],
-        domain_id: int,
-        params: Mapping[str, Any] | None = None,
-    ) -> None:
-        self.args = node_command(model_path, dict(params or {}))
-        env = {**os.environ, **LOCALHOST_ENV, "ROS_DOMAIN_ID": str(domain_id)}
-        for key in ("_ROS_WHEELS_BOOTSTRAP_COMPLETE", "LD_LIBRARY_PATH"):
-            env.pop(key, None)
-        env.setdefault("PYTHONUNBUFFERED", "1")
-        env["RCUTILS_COLORIZED_OUTPUT"] = "0"
-        self._log = tempfile.NamedTemporaryFile(prefix="mapless-node-", suffix=".log", delete=False)
-        self.log_path = Path(self._log.name)
-        self._final_log: str | None = None
-        self.process = subprocess.Popen(
-            self.args, env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
-        )
-
-    def poll(self) -> int | None:
-        """The exit code, or None while running."""
-        return self.process.poll()
-
-    def log(self) -> str:
-        """Everything the node printed so far (kept after :meth:`stop`)."""
-        if self._final_log is not None:
-            return self._final_log
-        self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
-    def log_tail(self, lines: int = 40) -> str:
-        """The last lines the node printed (for error messages)."""
-        return "\n".join(self.log().splitlines()[-lines:])
-
-    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> int:
-        """Send ``sig``, wait for the exit (kill after ``timeout_s``), return the exit code."""
-        if self.process.poll() is None:
-            self.process.send_signal(sig)
-            try:
-                self.process.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-        if self._final_log is None:
-            self._final_log = self.log()
-            self._log.close()
-            self.log_path.unlink(missing_ok=True)
-        return int(self.process.returncode)
-
-    def __enter__(self) -> NodeProcess:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
 
 OUTCOMES = {0: "running", 1: "goal", 2: "collision", 3: "timeout"}
@@ -543,7 +458,7 @@ def closed_loop(
         params.update(node_params or {})
         goal = (float(sim.goal[0, 0]), float(sim.goal[0, 1]))
         start_distance = float(info["goal_distance"])
-        with RosEndpoint(domain) as ep, NodeProcess(model_path, domain, params) as node:
+        with SimRobotEndpoint(domain) as ep, NodeProcess(model_path, domain, params) as node:
             ep.wait_for_node(process=node)
             ep.publish_goal(*goal)
             if ep.probe_until(lambda s: s["goal"] == list(goal), 10.0) is None:
@@ -614,63 +529,6 @@ def closed_loop(
         env.close()
 
 
-def measure_node_latency(
-    model_path: str | os.PathLike[str],
-    n_scans: int = 300,
-    rate_hz: float = 5.0,
-    *,
-    domain_id: int | None = None,
-    seed: int = 0,
-    node_params: Mapping[str, Any] | None = None,
-) -> dict[str, Any]:
-    """The node's latency at a LiDAR's rate, over localhost DDS.
-
-    Publishes odometry and a random 360-beam LDS-01-shaped scan ``n_scans`` times at
-    ``rate_hz`` (the node idles in between, as on a robot), with a goal far away so that the
-    policy runs on every scan.
-
-    Returns:
-        ``latency_ms`` (inside the node: scan received → command published), ``inference_ms``
-        (the policy call) and ``round_trip_ms`` (this process publishes the scan → receives
-        the node's status, i.e. including DDS both ways), each as p50/p99/max/n; plus
-        ``running`` (how many answers ran the policy), ``n_scans``, ``rate_hz``.
-    """
-    rng = np.random.default_rng(seed)
-    domain = random_domain_id() if domain_id is None else domain_id
-    params: dict[str, Any] = {"goal_x": 30.0, "goal_y": 10.0, **(node_params or {})}
-    increment = 2 * math.pi / 360
-    answers: list[dict[str, Any]] = []
-    round_trip: list[float] = []
-    with RosEndpoint(domain) as ep, NodeProcess(model_path, domain, params) as node:
-        ep.wait_for_node(process=node)
-        period = 1.0 / rate_hz
-        t_next = time.monotonic() + period
-        for k in range(n_scans):
-            ep.spin_for(max(0.0, t_next - time.monotonic()))
-            t_next += period
-            ranges = rng.uniform(0.15, 3.5, 360)
-            ranges[rng.random(360) < 0.1] = np.inf
-            ep.publish_odom(0.0, 0.0, 0.0)
-            stamp = 1.0 + k
-            scan = make_scan(ranges, 0.0, increment, 0.12, 3.5, stamp_s=stamp)
-            start = len(ep.statuses)
-            t_pub = time.monotonic()
-            ep.publish_scan(scan)
-            status = ep.wait_for_scan_answer(stamp, timeout_s=2.0)
-            t_recv = next(t for t, s in ep.statuses[start:] if s is status)
-            round_trip.append(1000.0 * (t_recv - t_pub))
-            answers.append(status)
-    running = [s for s in answers if s["state"] == "running"]
-    return {
-        "latency_ms": _stats([float(s["latency_ms"]) for s in answers]),
-        "inference_ms": _stats([float(s["inference_ms"]) for s in running]),
-        "round_trip_ms": _stats(round_trip),
-        "running": len(running),
-        "n_scans": n_scans,
-        "rate_hz": rate_hz,
-    }
-
-
 def run_closed_loop(
     model_path: str | os.PathLike[str],
     scenario: str = "easy",
@@ -722,12 +580,10 @@ __all__ = [
     "OUTCOMES",
     "ClosedLoopResult",
     "NodeProcess",
-    "RosEndpoint",
+    "SimRobotEndpoint",
     "closed_loop",
     "main",
     "make_scan",
-    "measure_node_latency",
-    "node_command",
     "random_domain_id",
     "run_closed_loop",
 ]

@@ -14,7 +14,7 @@ pytest.importorskip("rclpy")
 pytest.importorskip("pymunk")
 
 from conftest import REPO_ROOT
-from test_ros_node import write_onnx_policy
+from ros_support import write_onnx_policy
 
 from mapless.sim.ros_bridge import closed_loop
 
@@ -66,7 +66,7 @@ def test_closed_loop_reaches_goal_with_the_shipped_policy() -> None:
 
 @pytest.mark.timeout(60)
 def test_measure_node_latency_reports_every_scan(tmp_path: Path) -> None:
-    from mapless.sim.ros_bridge import measure_node_latency
+    from mapless.bench.node_latency import measure_node_latency
 
     policy = goal_seeker(tmp_path / "goal_seeker.onnx")
     result = measure_node_latency(policy, n_scans=10, rate_hz=50.0)

@@ -1,6 +1,7 @@
 """mapless.runtime is what runs on the robot: numpy (+ onnxruntime), no torch, pymunk, gymnasium.
 
-Only runtime/ros_node.py may import rclpy and the ROS message packages. Checked two ways: by
+Only runtime/ros/ (and the runtime/ros_node.py shim) may import rclpy and the ROS message
+packages. Checked two ways: by
 importing in a fresh interpreter and looking at sys.modules, and statically over every file.
 """
 
@@ -18,6 +19,7 @@ RUNTIME = Path(__file__).resolve().parent.parent / "runtime"
 HEAVY = {"torch", "pymunk", "gymnasium"}
 ROS = {"rclpy"}
 ROS_NODE = "ros_node.py"
+ROS_PACKAGE = RUNTIME / "ros"
 
 
 def is_ros_package(top: str) -> bool:
@@ -103,7 +105,7 @@ def test_static_imports_of_every_runtime_file() -> None:
         if heavy:
             problems.append(f"{path.relative_to(RUNTIME.parent)} imports {heavy}")
         ros = sorted(n for n in names if is_ros_package(n))
-        if ros and path.name != ROS_NODE:
+        if ros and path.name != ROS_NODE and ROS_PACKAGE not in path.parents:
             problems.append(f"{path.relative_to(RUNTIME.parent)} imports ROS packages {ros}")
     assert problems == [], "\n".join(problems)
 
