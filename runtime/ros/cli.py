@@ -59,10 +59,14 @@ def spin(model_path: str | None, ros_args: Sequence[str] = (), managed: bool = F
         executor = make_executor(str(node.get_parameter("executor").value))
         executor.add_node(node)
         try:
-            while not received and rclpy_ok():
+            while not received and rclpy_ok() and not node.finalized:
                 executor.spin_once(timeout_sec=0.05)
         finally:
-            reason = signal.Signals(received[0]).name if received else "error"
+            reason = (
+                signal.Signals(received[0]).name
+                if received
+                else ("lifecycle shutdown" if node.finalized else "error")
+            )
             node.stop(reason)
             executor.shutdown(timeout_sec=1.0)
         return 0

@@ -116,6 +116,8 @@ class MaplessCore:
 
     controller: Controller | None
     contract: Contract
+    #: Publish a zero command (and a status) when the model is refused at startup.
+    zero_on_refused_model = True
 
     def _declare_parameters(self) -> None:
         self._log = self.get_logger()
@@ -126,6 +128,7 @@ class MaplessCore:
         self.add_pre_set_parameters_callback(self._guard_pre_set)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.active = False
+        self.finalized = False
         self.controller = None
         self._entities: list[tuple[Callable[[Any], Any], Any]] = []
         self.cmd_pub: Any = None
@@ -285,7 +288,8 @@ class MaplessCore:
                 )
             return OnnxPolicy(path, contract=self.contract, intra_op_threads=threads)
         except MaplessRuntimeError as exc:
-            self._publish_zero("startup", "fault", MODEL_REJECTED, str(exc))
+            if self.zero_on_refused_model:  # a managed node never commands while inactive
+                self._publish_zero("startup", "fault", MODEL_REJECTED, str(exc))
             self.health.set_state("fault", MODEL_REJECTED, str(exc))
             self._publish_diagnostics()
             self._log.error(f"refusing to start: {exc}")
@@ -438,10 +442,14 @@ class MaplessCore:
         if error:
             self._log.error(f"refusing goal in frame {msg.header.frame_id!r}: {error}")
             return
-        try:
-            self._new_goal(msg.pose.position.x, msg.pose.position.y)
-        except MaplessRuntimeError as exc:
-            self._log.error(f"refusing goal: {exc}")
+        x, y = msg.pose.position.x, msg.pose.position.y
+        reason = check_goal_value("goal x", x) or check_goal_value("goal y", y)
+        if reason is None and not (math.isfinite(x) and math.isfinite(y)):
+            reason = f"goal ({x}, {y}) must be finite"
+        if reason is not None:
+            self._log.error(f"refusing goal: {reason}")
+            return
+        self._new_goal(x, y)
 
     def _on_plan(self, msg: Path) -> None:
         if self.controller is None:
@@ -658,6 +666,8 @@ class ManagedMaplessNode(MaplessCore, LifecycleNode):  # type: ignore[misc]
     ``cleanup`` and ``shutdown`` release everything (shutdown publishes zero first when active).
     """
 
+    zero_on_refused_model = False
+
     def __init__(self, model_path: str | None = None, policy: Policy | None = None) -> None:
         LifecycleNode.__init__(self, NODE_NAME)
         self._model_path = model_path
@@ -699,6 +709,7 @@ class ManagedMaplessNode(MaplessCore, LifecycleNode):  # type: ignore[misc]
         if self.active:
             self.stop("lifecycle shutdown")
         self._release()
+        self.finalized = True  # the process exits (code 0)
         return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
