@@ -18,6 +18,7 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -118,8 +119,15 @@ def _env_kwargs(config: TrainConfig, training: bool = True) -> dict[str, Any]:
 class Trainer:
     """One training run (see the module docstring). ``run()`` returns a :class:`TrainResult`."""
 
-    def __init__(self, config: TrainConfig, resume: bool = False) -> None:
+    def __init__(
+        self,
+        config: TrainConfig,
+        resume: bool = False,
+        on_eval: Callable[[Trainer, dict[str, Any]], None] | None = None,
+    ) -> None:
         self.config = config
+        #: called after each test trial and its ``last.pt`` (Ray Tune reports through it)
+        self.on_eval = on_eval
         self.run_dir = Path(config.run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         torch.set_num_threads(max(1, config.torch_threads))
@@ -262,7 +270,7 @@ class Trainer:
                 group["lr"] = lr
         t0 = time.perf_counter()
         self.rollout.episodes.clear()
-        steps = collect_rollout(self.env, self.model, self.rollout, self.buffer)
+        steps = self.collect()
         t1 = time.perf_counter()
         advantages, returns = compute_gae(
             self.buffer.rewards * np.float32(ppo.reward_scale),
@@ -313,6 +321,14 @@ class Trainer:
         self.logger.metrics(row)
         return row
 
+    def start_segment(self, seed: int) -> None:
+        """Reset the training envs at the start of a segment (rollout workers override it)."""
+        self.rollout = RolloutState.start(self.env, seed=seed)
+
+    def collect(self) -> int:
+        """Fill ``self.buffer`` with one rollout; returns the env steps collected."""
+        return collect_rollout(self.env, self.model, self.rollout, self.buffer)
+
     def run(self) -> TrainResult:
         config, p = self.config, self.progress
         from tqdm import tqdm
@@ -329,7 +345,7 @@ class Trainer:
         try:
             while not p.stopped:
                 segment = p.update // config.eval_every
-                self.rollout = RolloutState.start(self.env, seed=segment_seed(config.seed, segment))
+                self.start_segment(segment_seed(config.seed, segment))
                 for _ in range(config.eval_every):
                     before = p.global_step
                     row = self._iteration()
@@ -387,6 +403,8 @@ class Trainer:
                 ):
                     p.stopped = "time"
                 self.save(LAST)
+                if self.on_eval is not None:
+                    self.on_eval(self, eval_row)
         finally:
             bar.close()
             self.env.close()
