@@ -70,7 +70,7 @@ class Collisions:
         decides exactly as computing it for every env would.
         """
         if self.moving:
-            clear = clearance_many(pose[None, :, :2], segs, circs)[0]
+            clear: F64 = clearance_many(pose[None, :, :2], segs, circs)[0]
             return np.flatnonzero(clear <= reach)
         xy = pose[:, :2]
         moved = xy - self.anchor_xy

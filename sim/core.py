@@ -88,6 +88,7 @@ __all__ = [
 ]
 
 F64 = npt.NDArray[np.float64]
+AnyFloat = npt.NDArray[np.floating[Any]]
 I64 = npt.NDArray[np.int64]
 Bool = npt.NDArray[np.bool_]
 
@@ -412,10 +413,10 @@ class BatchSim:
                 1.0
                 + self.rand.control_jitter * (2.0 * self.noise["jitter"].take(all_envs)[:, 0] - 1.0)
             )
-        noise_f = self._ones2
+        noise_f: AnyFloat = self._ones2  # float32 when drawn from the noise streams
         if "wheel_noise" in self.noise:
             noise_f = 1.0 + self.rand.wheel_noise_std * self.noise["wheel_noise"].take(all_envs)
-        slip = self._zeros2
+        slip: AnyFloat = self._zeros2
         if "slip" in self.noise:
             slip = self.rand.slip_max * self.noise["slip"].take(all_envs)
         k_sub = self.config.substeps

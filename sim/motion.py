@@ -14,6 +14,7 @@ one env without wheel noise, slip or scaling (bit-identical, far less numpy over
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -22,6 +23,7 @@ from mapless.runtime.profiles import RobotProfile
 from mapless.sim.world import circumscribed_radius
 
 F64 = npt.NDArray[np.float64]
+AnyFloat = npt.NDArray[np.floating[Any]]
 
 
 def integrate_substeps(pose: F64, v: F64, w: F64, dt: F64) -> F64:
@@ -111,8 +113,8 @@ class Motion:
         dt: F64,
         dts: F64,
         t: F64,
-        noise_f: F64,
-        slip: F64,
+        noise_f: AnyFloat,
+        slip: AnyFloat,
     ) -> tuple[F64, F64, F64, F64 | None, F64, F64, F64, F64]:
         """Motor model and arcs for all envs.
 
