@@ -153,7 +153,8 @@ def test_replaying_the_recording_policy_reproduces_its_commands(tmp_path: Path) 
 
 
 def test_demo_bags_lists_the_example_first() -> None:
-    from mapless.runtime.replay import EXAMPLE_BAG, SHARED_BAGS, demo_bags
+    from mapless.runtime.data import SHARED_BAGS, existing_shared
+    from mapless.runtime.replay import EXAMPLE_BAG, demo_bags
 
     assert demo_bags(include_shared=False) == [EXAMPLE_BAG] and EXAMPLE_BAG == EXAMPLE
-    assert demo_bags() == [EXAMPLE, *(p for p in SHARED_BAGS if p.exists())]
+    assert demo_bags() == [EXAMPLE, *existing_shared(SHARED_BAGS).values()]

@@ -43,7 +43,6 @@ The modules, one job each:
 from mapless.runtime.replay.bag import (
     BASE_FRAMES,
     EXAMPLE_BAG,
-    SHARED_BAGS,
     BagTopics,
     TopicInfo,
     bag_storage,
@@ -112,7 +111,6 @@ __all__ = [
     "POLICY_TOPICS",
     "PROGRESS_EVERY_S",
     "REPLAY_BATCH",
-    "SHARED_BAGS",
     "STRING",
     "TF_MESSAGE",
     "TF_TOPICS",

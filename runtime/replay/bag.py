@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from mapless.runtime.controller import yaw_from_quaternion
+from mapless.runtime.data import SHARED_BAGS, existing_shared
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.replay.messages import (
     LASER_SCAN,
@@ -348,24 +349,14 @@ def mount_yaw_from_tf(reader: Any, scan: TopicInfo) -> tuple[float, str] | None:
 
 #: The repository's own example recording (simulator, MCAP, 100 scans).
 EXAMPLE_BAG = REPO_ROOT / "tests" / "fixtures" / "example_bag"
-#: The real recordings next to the repository (../shared/data/bags), when present.
-SHARED_BAGS = (
-    REPO_ROOT.parent / "shared" / "data" / "bags" / "neato-real-comprobo24" / "obstacle-avoider",
-    REPO_ROOT.parent / "shared" / "data" / "bags" / "tb3-gazebo-walker" / "walker_bag",
-    REPO_ROOT.parent
-    / "shared"
-    / "data"
-    / "bags"
-    / "hokuyo-real-leg-tracker"
-    / "demo_stationary_simple_environment.bag",
-)
 
 
 def demo_bags(include_shared: bool = True) -> list[Path]:
-    """The example bag, plus the real recordings in ../shared/data/bags that exist."""
+    """The example bag, plus the real recordings of the shared data
+    (:data:`mapless.runtime.data.SHARED_BAGS`) that exist here."""
     bags = [EXAMPLE_BAG] if EXAMPLE_BAG.exists() else []
     if include_shared:
-        bags += [p for p in SHARED_BAGS if p.exists()]
+        bags += list(existing_shared(SHARED_BAGS).values())
     return bags
 
 

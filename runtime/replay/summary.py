@@ -12,6 +12,7 @@ import numpy.typing as npt
 
 from mapless.runtime.contract import N_SECTORS
 from mapless.runtime.controller import ControllerState
+from mapless.runtime.stats import empty_percentiles, percentiles
 
 #: A recorded command counts as "in effect" at a scan for this long after it was recorded
 #: (cmd_vel is published irregularly; robot bases typically stop after ~0.5-1 s without one).
@@ -75,18 +76,9 @@ def _stats(values: npt.ArrayLike) -> dict[str, float | None]:
 
 def latency_percentiles(inference_s: npt.ArrayLike) -> dict[str, float | int | None]:
     """Count, mean, p50/p90/p99 and max of per-step inference times, in microseconds."""
-    us = np.asarray(inference_s, dtype=np.float64) * 1e6
-    if us.size == 0:
-        return {"n": 0, "mean": None, "p50": None, "p90": None, "p99": None, "max": None}
-    p50, p90, p99 = np.percentile(us, [50, 90, 99])
-    return {
-        "n": int(us.size),
-        "mean": float(us.mean()),
-        "p50": float(p50),
-        "p90": float(p90),
-        "p99": float(p99),
-        "max": float(us.max()),
-    }
+    if np.size(inference_s) == 0:
+        return dict(empty_percentiles())
+    return dict(percentiles(inference_s, scale=1e6))
 
 
 def _sign(x: npt.NDArray[np.float64], deadband: float) -> npt.NDArray[np.int64]:
