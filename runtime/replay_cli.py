@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from mapless.runtime.contract import Contract
+from mapless.runtime.controller import CONTROLLER_DEFAULTS
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.profiles import DEFAULT_PROFILE
 from mapless.runtime.replay import FIXED_GOAL_NO_ODOM, ReplayOptions, replay_bags
@@ -57,11 +58,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="LiDAR yaw in the base frame, degrees counter-clockwise, or 'auto' (default): "
         "from the bag's /tf_static, else 0",
     )
-    parser.add_argument("--goal-tolerance", type=float, default=0.2, help="metres")
+    parser.add_argument(
+        "--goal-tolerance", type=float, default=CONTROLLER_DEFAULTS.goal_tolerance_m, help="metres"
+    )
     parser.add_argument(
         "--odom-timeout",
         type=float,
-        default=0.5,
+        default=CONTROLLER_DEFAULTS.odom_timeout_s,
         help="odometry older than this (s, recording time) stops the policy",
     )
     parser.add_argument(

@@ -189,3 +189,39 @@ def test_atomic_write_leaves_the_old_file_after_an_error(tmp_path: Path) -> None
         raise RuntimeError("boom")
     assert target.read_bytes() == b"old"
     assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]  # no temporary left
+
+
+# ----------------------------------------------------------------------------- controller defaults
+
+
+def test_controller_defaults_have_one_home() -> None:
+    import argparse
+
+    from mapless.runtime.controller import CONTROLLER_DEFAULTS, ControllerConfig
+    from mapless.runtime.replay import ReplayOptions
+    from mapless.runtime.replay_cli import configure
+
+    assert ControllerConfig() == CONTROLLER_DEFAULTS
+    opts = ReplayOptions()
+    parser = argparse.ArgumentParser()
+    configure(parser)
+    cli = parser.parse_args(["bag", "--model", "policy.onnx", "--out", "out"])
+    for replay_value, cli_value, name in (
+        (opts.goal_tolerance_m, cli.goal_tolerance, "goal_tolerance_m"),
+        (opts.odom_timeout_s, cli.odom_timeout, "odom_timeout_s"),
+        (opts.accel_limit, cli.accel_limit, "accel_limit"),
+    ):
+        assert replay_value == cli_value == getattr(CONTROLLER_DEFAULTS, name), name
+
+
+def test_node_parameter_defaults_are_the_controller_defaults() -> None:
+    pytest.importorskip("rcl_interfaces", reason="the ROS parameter table needs rcl_interfaces")
+    from mapless.runtime.controller import CONTROLLER_DEFAULTS
+    from mapless.runtime.ros.params import PARAMETERS
+
+    defaults = {spec.name: spec.default for spec in PARAMETERS}
+    assert defaults["goal_tolerance"] == CONTROLLER_DEFAULTS.goal_tolerance_m
+    assert defaults["scan_timeout"] == CONTROLLER_DEFAULTS.scan_timeout_s
+    assert defaults["odom_timeout"] == CONTROLLER_DEFAULTS.odom_timeout_s
+    assert defaults["mount_yaw"] == CONTROLLER_DEFAULTS.mount_yaw_rad
+    assert defaults["accel_limit"] is CONTROLLER_DEFAULTS.accel_limit

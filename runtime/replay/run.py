@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from mapless.runtime.contract import Contract, contract_summary
-from mapless.runtime.controller import Controller, ControllerConfig, Policy
+from mapless.runtime.controller import CONTROLLER_DEFAULTS, Controller, ControllerConfig, Policy
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.replay.bag import (
     BagTopics,
@@ -73,9 +73,9 @@ class ReplayOptions:
     goal: tuple[float, float] | None = None
     goal_from_end: bool = False
     mount_yaw_rad: float | None = None
-    goal_tolerance_m: float = 0.2
-    odom_timeout_s: float = 0.5
-    accel_limit: bool = False
+    goal_tolerance_m: float = CONTROLLER_DEFAULTS.goal_tolerance_m
+    odom_timeout_s: float = CONTROLLER_DEFAULTS.odom_timeout_s
+    accel_limit: bool = CONTROLLER_DEFAULTS.accel_limit
     write_bag: bool = True
     plots: bool = True
     overwrite: bool = False

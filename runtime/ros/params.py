@@ -8,6 +8,7 @@ from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
+from mapless.runtime.controller import CONTROLLER_DEFAULTS as _CONTROLLER
 from mapless.runtime.path_follow import MAX_COORDINATE_M
 from mapless.runtime.profiles import DEFAULT_PROFILE
 
@@ -79,26 +80,33 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec(
         "mount_yaw",
-        0.0,
+        _CONTROLLER.mount_yaw_rad,
         "yaw of the LiDAR frame in the robot base frame (rad, counter-clockwise positive)",
         (-_PI, _PI),
     ),
-    ParamSpec("goal_tolerance", 0.2, "stop when the goal is this close (m)", (0.01, 10.0)),
+    ParamSpec(
+        "goal_tolerance",
+        _CONTROLLER.goal_tolerance_m,
+        "stop when the goal is this close (m)",
+        (0.01, 10.0),
+    ),
     ParamSpec(
         "scan_timeout",
-        0.5,
+        _CONTROLLER.scan_timeout_s,
         "watchdog: stop when no scan arrived for this long (s)",
         (0.01, 10.0),
     ),
     ParamSpec(
         "odom_timeout",
-        0.5,
+        _CONTROLLER.odom_timeout_s,
         "do not act on a scan when the latest odometry is older than this (s)",
         (0.01, 10.0),
     ),
     ParamSpec("watchdog_rate", 10.0, "watchdog timer frequency (Hz)", (1.0, 1000.0)),
     ParamSpec("threads", 1, "onnxruntime intra-op threads for the policy", (1, 64)),
-    ParamSpec("accel_limit", False, "limit wheel acceleration to the profile's max"),
+    ParamSpec(
+        "accel_limit", _CONTROLLER.accel_limit, "limit wheel acceleration to the profile's max"
+    ),
     ParamSpec("scan_topic", "scan", "sensor_msgs/LaserScan input (sensor-data QoS)"),
     ParamSpec("odom_topic", "odom", "nav_msgs/Odometry input"),
     ParamSpec("goal_topic", "goal_pose", "geometry_msgs/PoseStamped goal input (odom frame)"),
