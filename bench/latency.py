@@ -65,6 +65,7 @@ from mapless.runtime.contract import (
 )
 from mapless.runtime.controller import Controller, ControllerConfig, ControllerState
 from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.policy_loader import load_policy
 from mapless.runtime.stats import percentiles
 
 logger = logging.getLogger(__name__)
@@ -173,13 +174,6 @@ def default_model() -> Path | None:
         if candidate.is_file():
             return candidate
     return None
-
-
-def load_policy(model: str | os.PathLike[str], threads: int = 1) -> Any:
-    """The runtime's :class:`~mapless.runtime.onnx_policy.OnnxPolicy` for ``model``."""
-    from mapless.runtime.onnx_policy import OnnxPolicy
-
-    return OnnxPolicy(model, intra_op_threads=threads)
 
 
 def model_arch(model: str | os.PathLike[str]) -> str:
@@ -396,7 +390,7 @@ def worker_main(spec: dict[str, Any]) -> int:
                 "SCHED_FIFO is not permitted for this user (needs CAP_SYS_NICE or an rtprio limit)"
             ) from None
         scheduler = f"SCHED_FIFO {int(spec['sched_fifo'])}"
-    policy = load_policy(spec["model"], threads)
+    policy = load_policy(spec["model"], Contract(), threads=threads)
     scans = make_scans(int(spec.get("beams", 360)), seed=int(spec.get("seed", 0)))
     result: dict[str, Any] = {
         "kind": spec["kind"],

@@ -37,7 +37,7 @@ API (stable; see docs/sim.md for the model and every option):
   state, outcome}`` for writing example bags (``policy``: "heuristic", "random", a .pt/.onnx
   path or a callable obs -> action).
 * ``mapless.sim.policies``: ``random_policy``, ``goal_seeking_policy`` (a reactive heuristic,
-  no training needed), ``load_policy(spec)``.
+  no training needed), ``policy_from_spec(spec)``.
 * Docs: docs/sim.md.
 """
 

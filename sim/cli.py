@@ -56,14 +56,14 @@ def render_episode(
     ``mapless sim`` runs (and what a demo can call).
     """
     from mapless.sim.env import make_env
-    from mapless.sim.policies import load_policy
+    from mapless.sim.policies import policy_from_spec
     from mapless.sim.render import render_world
 
     out = Path(out)
     if out.suffix.lower() not in (".gif", ".png"):
         raise SimError(f"output must end in .gif or .png, got {str(out)!r}")
     env = make_env(scenario, render_mode="rgb_array", **config)
-    act = load_policy(policy, seed, contract=env.sim.contract)
+    act = policy_from_spec(policy, seed, contract=env.sim.contract)
     obs, info = env.reset(seed=seed)
     frames = [render_world(env.sim, 0, size=size)]
     total = 0.0

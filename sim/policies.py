@@ -1,4 +1,4 @@
-"""Policies for rollouts: random, or a file (checkpoint ``.pt`` / ONNX ``.onnx``), loaded lazily."""
+"""Policies for rollouts: random, a heuristic, or a policy file (.pt checkpoint, .onnx export)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mapless.runtime.contract import Contract
+from mapless.runtime.policy_loader import load_policy
 from mapless.sim.errors import SimError
 
 Policy = Callable[[npt.NDArray[np.float32]], npt.NDArray[np.float32]]
@@ -52,8 +53,11 @@ def goal_seeking_policy() -> Policy:
     return act
 
 
-def load_policy(spec: str, seed: int = 0, contract: Contract | None = None) -> Policy:
-    """random, heuristic, a checkpoint .pt (needs mapless.train) or an .onnx file."""
+def policy_from_spec(spec: str, seed: int = 0, contract: Contract | None = None) -> Policy:
+    """A rollout policy from a CLI-style spec: ``random``, ``heuristic``, or a policy file
+    (``.onnx``, or a ``.pt`` checkpoint with mapless[train]) opened by the one loader,
+    :func:`mapless.runtime.policy_loader.load_policy`, for ``contract`` (default
+    ``Contract()``: pass the contract of the env the policy will drive)."""
     if spec == "random":
         return random_policy(seed)
     if spec == "heuristic":
@@ -65,41 +69,4 @@ def load_policy(spec: str, seed: int = 0, contract: Contract | None = None) -> P
         )
     if not path.is_file():
         raise SimError(f"policy file {str(path)!r} does not exist")
-    loader = checkpoint_loader(path.suffix)
-    if loader is not None:
-        policy, _meta = loader(path, contract=contract)
-        return policy
-    if path.suffix == ".onnx":
-        try:
-            from mapless.runtime.onnx_policy import OnnxPolicy
-        except ImportError as exc:
-            raise SimError(
-                f"cannot run {path}: mapless.runtime.onnx_policy is not available ({exc})"
-            ) from exc
-        onnx = OnnxPolicy(path, contract=contract)
-        return lambda obs: np.asarray(onnx.act(np.asarray(obs, np.float32)), np.float32)
-    raise SimError(
-        f"cannot run checkpoint {path}: loading a .pt needs mapless[train] (torch); install it "
-        "or export the checkpoint to ONNX"
-    )
-
-
-#: Entry-point group through which a higher layer offers policy loaders by file suffix.
-#: mapless.train registers ``.pt`` and ``.onnx`` (pyproject.toml); sim never imports train.
-POLICY_LOADERS = "mapless.policy_loaders"
-
-
-def checkpoint_loader(
-    suffix: str,
-) -> Callable[..., tuple[Policy, dict[str, object]]] | None:
-    """The loader registered for ``suffix`` (e.g. ``.pt``), or None if none is installed or
-    its package cannot be imported here (e.g. torch is missing)."""
-    from importlib.metadata import entry_points
-
-    for entry in entry_points(group=POLICY_LOADERS, name=suffix):
-        try:
-            loaded: Callable[..., tuple[Policy, dict[str, object]]] = entry.load()
-        except ImportError:
-            return None
-        return loaded
-    return None
+    return load_policy(path, contract if contract is not None else Contract()).act

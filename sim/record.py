@@ -14,7 +14,7 @@ import numpy.typing as npt
 
 from mapless.runtime.contract import Scan
 from mapless.sim.env import make_env
-from mapless.sim.policies import Policy, load_policy
+from mapless.sim.policies import Policy, policy_from_spec
 
 
 def rollout(
@@ -41,7 +41,7 @@ def rollout(
     from mapless.runtime.contract import action_to_command
 
     env = make_env(scenario, **config)
-    act = load_policy(policy, seed, env.sim.contract) if isinstance(policy, str) else policy
+    act = policy_from_spec(policy, seed, env.sim.contract) if isinstance(policy, str) else policy
     obs, _ = env.reset(seed=seed)
     sim = env.sim
     s = sim.sensor

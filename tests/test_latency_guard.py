@@ -47,7 +47,7 @@ def test_full_pipeline_is_real_time(model: Path) -> None:
       in more than 1% of the steps), so it is then only reported, as a warning.
     - Every stage alone, p50 < 1 ms.
     """
-    policy = bl.load_policy(model)
+    policy = bl.load_policy(model, bl.Contract())
     scans = bl.make_scans(360, count=32)
     attempts = []
     for _ in range(5):
@@ -111,7 +111,7 @@ def test_benchmark_scans_are_realistic_and_drive_the_policy(beams: int) -> None:
 
 def test_measure_pipeline_refuses_to_time_a_stop(model: Path) -> None:
     """If the controller stops (here: every scan all-NaN), the benchmark must not report it."""
-    policy = bl.load_policy(model)
+    policy = bl.load_policy(model, bl.Contract())
     scan = bl.make_scans(360, count=1)[0]
     scan.ranges[:] = np.nan
     assert bl._running_controller(policy).on_scan(scan, 0.2).state is ControllerState.FAULT
@@ -121,7 +121,7 @@ def test_measure_pipeline_refuses_to_time_a_stop(model: Path) -> None:
 
 def test_paced_loop_accounting(model: Path) -> None:
     """Step count, deadline-miss definition and fields (not timed: any machine passes)."""
-    policy = bl.load_policy(model)
+    policy = bl.load_policy(model, bl.Contract())
     out = bl.measure_paced(policy, bl.make_scans(360, count=4), rate_hz=100.0, duration_s=0.2)
     assert out["steps"] == 20 and out["period_ms"] == pytest.approx(10.0)
     assert 0 <= out["deadline_misses"] <= out["steps"]

@@ -1,5 +1,6 @@
-"""The shared vocabulary: one home each for percentiles, outcomes, the data root and atomic
-writes (issue 11 item 3). Golden values and properties; stdlib + numpy only, well under 10 s."""
+"""The shared vocabulary: one home each for the policy loader, percentiles, outcomes, the data
+root, atomic writes and the controller defaults (issue 11 item 3). Golden values, properties and
+fault cases; under 10 s."""
 
 from __future__ import annotations
 
@@ -13,7 +14,9 @@ from hypothesis import strategies as st
 
 from mapless.runtime import data
 from mapless.runtime.atomic import atomic_write
+from mapless.runtime.contract import Contract
 from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.policy_loader import load_policy
 from mapless.runtime.stats import empty_percentiles, percentile_key, percentiles
 from mapless.sim.outcomes import Outcome
 
@@ -225,3 +228,67 @@ def test_node_parameter_defaults_are_the_controller_defaults() -> None:
     assert defaults["odom_timeout"] == CONTROLLER_DEFAULTS.odom_timeout_s
     assert defaults["mount_yaw"] == CONTROLLER_DEFAULTS.mount_yaw_rad
     assert defaults["accel_limit"] is CONTROLLER_DEFAULTS.accel_limit
+
+
+# ----------------------------------------------------------------------------- load_policy
+
+OTHER_CONTRACT = Contract(max_range_m=5.0)
+
+
+def test_load_policy_opens_onnx_for_its_contract_and_refuses_another(tmp_path: Path) -> None:
+    from replay_support import write_tiny_policy
+
+    path = write_tiny_policy(tmp_path / "tiny.onnx")
+    policy = load_policy(path, Contract(), threads=1)
+    state = np.zeros(14, np.float32)
+    state[12] = 1.0  # goal straight ahead
+    action = policy.act(state)
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
+    assert policy.act(np.stack([state, state])).shape == (2, 2)
+    with pytest.raises(MaplessRuntimeError, match="max_range_m"):
+        load_policy(path, OTHER_CONTRACT)
+
+
+def test_load_policy_opens_a_checkpoint_through_the_train_layer(tmp_path: Path) -> None:
+    pytest.importorskip("torch")
+    from mapless.train.checkpoint import save_checkpoint
+    from mapless.train.models import ActorCritic, ModelConfig
+
+    path = save_checkpoint(tmp_path / "policy.pt", ActorCritic(ModelConfig()), global_step=7)
+    policy = load_policy(path, Contract())
+    action = policy.act(np.zeros((3, 14), np.float32))
+    assert action.shape == (3, 2) and np.all(np.abs(action) <= 1.0)
+    describe = getattr(policy, "describe")  # noqa: B009
+    assert describe()["kind"] == "checkpoint" and describe()["global_step"] == 7
+    with pytest.raises(MaplessRuntimeError, match="max_range_m"):
+        load_policy(path, OTHER_CONTRACT)
+    with pytest.raises(MaplessRuntimeError, match="does not exist"):
+        load_policy(tmp_path / "missing.pt", Contract())
+
+
+def test_load_policy_without_the_checkpoint_loader_names_the_extra(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from mapless.runtime import policy_loader
+
+    monkeypatch.setattr(policy_loader, "policy_loader", lambda suffix: None)
+    with pytest.raises(MaplessRuntimeError, match=r"mapless\[train\]"):
+        policy_loader.load_policy(tmp_path / "policy.pt", Contract())
+    with pytest.raises(MaplessRuntimeError, match="not a policy file"):
+        policy_loader.load_policy(tmp_path / "policy.bin", Contract())
+
+
+def test_load_policy_checks_objects() -> None:
+    class Constant:
+        def __init__(self, contract: Contract) -> None:
+            self.contract = contract
+
+        def act(self, state: np.ndarray) -> np.ndarray:
+            return np.zeros(2, np.float32)
+
+    mine = Constant(Contract())
+    assert load_policy(mine, Contract()) is mine
+    with pytest.raises(MaplessRuntimeError, match="max_range_m"):
+        load_policy(Constant(OTHER_CONTRACT), Contract())
+    with pytest.raises(MaplessRuntimeError, match="act"):
+        load_policy(object(), Contract())  # type: ignore[arg-type]

@@ -38,13 +38,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mapless.runtime.contract import Contract
+    from mapless.runtime.policy_loader import load_policy
     from mapless.train.envs import heldout_env_kwargs, make_vec_env
     from mapless.train.errors import TrainError
-    from mapless.train.evaluate import evaluate, heldout_evaluation, heldout_seed, load_policy
+    from mapless.train.evaluate import evaluate, heldout_evaluation, heldout_seed
 
     if args.episodes < 1:
         raise TrainError(f"--episodes must be >= 1, got {args.episodes}")
-    policy, meta = load_policy(args.policy)
+    # every env this command builds runs under the default contract
+    loaded = load_policy(args.policy, Contract())
+    policy = loaded.act
+    describe = getattr(loaded, "describe", None)
+    meta: dict[str, Any] = {
+        "kind": "onnx" if Path(args.policy).suffix == ".onnx" else "checkpoint",
+        "path": str(args.policy),
+        **(describe() if callable(describe) else {}),
+    }
     seed = heldout_seed() if args.seed is None else args.seed
     report: dict[str, Any]
     if args.scenario is None and args.map is None:

@@ -2,7 +2,8 @@
 
 A policy here is any callable mapping observations (N, 14) float32 to actions (N, 2) in
 [−1, 1] — :func:`torch_policy` wraps a model's :meth:`~mapless.train.models.ActorCritic.
-policy_module`, :func:`load_policy` opens a checkpoint or an ONNX file. Episode ``i`` of an
+policy_module`, :class:`CheckpointPolicy` is a checkpoint file as a policy (open any policy file
+with :func:`mapless.runtime.policy_loader.load_policy`). Episode ``i`` of an
 evaluation with seed ``s`` is the first episode of a vector env reset with ``seed=s + i``
 (Gymnasium's vector convention), so the same (seed, episodes) always means the same episodes.
 """
@@ -143,43 +144,41 @@ def evaluate(env: Any, policy: Policy, episodes: int, seed: int, scenario: str =
     return EvalResult.from_episodes(outcomes, returns, lengths, seed, scenario)
 
 
-def load_policy(
-    path: str | Path, contract: Contract | None = None
-) -> tuple[Policy, dict[str, Any]]:
-    """Open a checkpoint (``.pt``) or ONNX file (``.onnx``) as a policy; also returns metadata.
+class CheckpointPolicy:
+    """A training checkpoint (``.pt``) as a policy: the deterministic action (the Gaussian's
+    mean), as evaluation runs it.
 
-    Both refuse an artifact made under another contract than ``contract`` (default
-    ``Contract()``): pass the contract of the env the policy will drive.
+    This is what :func:`mapless.runtime.policy_loader.load_policy` returns for a ``.pt`` file
+    (train offers it for that suffix through the ``mapless.policy_loaders`` entry point).
+    A checkpoint made under another contract than ``contract`` is refused.
     """
-    p = Path(path)
-    if p.suffix == ".onnx":
-        try:
-            from mapless.runtime.onnx_policy import OnnxPolicy
-        except ImportError as exc:
-            raise TrainError(
-                f"cannot evaluate {p}: mapless.runtime.onnx_policy unavailable: {exc}"
-            ) from exc
-        onnx_policy = OnnxPolicy(p, contract=contract)
 
-        def act(obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-            result: npt.NDArray[np.float32] = np.asarray(
-                onnx_policy.act(np.asarray(obs, np.float32)), np.float32
-            )
-            return result
+    def __init__(self, path: str | Path, contract: Contract) -> None:
+        from mapless.train.checkpoint import load_checkpoint
 
-        return act, {"kind": "onnx", "path": str(p)}
-    from mapless.train.checkpoint import load_checkpoint
+        self.path = Path(path)
+        self.contract = contract
+        model, checkpoint = load_checkpoint(self.path, contract=contract)
+        self._act = torch_policy(model)
+        self._meta: dict[str, Any] = {
+            "kind": "checkpoint",
+            "path": str(self.path),
+            "arch": model.arch,
+            "global_step": checkpoint.get("global_step"),
+            "git_commit": checkpoint.get("git_commit"),
+            "contract_fingerprint": checkpoint.get("contract_fingerprint"),
+        }
 
-    model, checkpoint = load_checkpoint(p, contract=contract)
-    meta = {
-        "kind": "checkpoint",
-        "path": str(p),
-        "arch": model.arch,
-        "global_step": checkpoint.get("global_step"),
-        "git_commit": checkpoint.get("git_commit"),
-        "contract_fingerprint": checkpoint.get("contract_fingerprint"),
-    }
-    return torch_policy(model), meta
+    def act(self, state: npt.ArrayLike) -> npt.NDArray[np.float32]:
+        """Action(s) (2,) or (N, 2) in [−1, 1] for state(s) (14,) or (N, 14)."""
+        return self._act(np.asarray(state, dtype=np.float32))
+
+    def __call__(self, state: npt.ArrayLike) -> npt.NDArray[np.float32]:
+        return self.act(state)
+
+    def describe(self) -> dict[str, Any]:
+        """Where the checkpoint comes from (for reports)."""
+        return dict(self._meta)
 
 
 def shared_maps() -> dict[str, Path]:
@@ -244,12 +243,12 @@ def write_json(data: dict[str, Any], path: str | Path) -> Path:
 
 
 __all__ = [
+    "CheckpointPolicy",
     "EvalResult",
     "Policy",
     "evaluate",
     "heldout_evaluation",
     "heldout_seed",
-    "load_policy",
     "run_episodes",
     "torch_policy",
     "write_json",

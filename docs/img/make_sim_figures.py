@@ -15,7 +15,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from mapless.sim.env import make_env
-from mapless.sim.policies import load_policy
+from mapless.sim.policies import policy_from_spec
 from mapless.sim.render import render_world
 
 OUT = Path("docs/img")
@@ -30,7 +30,7 @@ def frame_after(
 ) -> np.ndarray:
     env = make_env(scenario, render_mode="rgb_array", **config)
     obs, _ = env.reset(seed=seed)
-    policy = load_policy(POLICY)
+    policy = policy_from_spec(POLICY)
     for _ in range(steps):
         obs, _r, term, trunc, _i = env.step(policy(obs))
         if term or trunc:

@@ -79,7 +79,6 @@ from mapless.runtime.replay.messages import (
 from mapless.runtime.replay.run import (
     FIXED_GOAL_NO_ODOM,
     ReplayOptions,
-    load_policy,
     model_contract,
     replay_bag,
     replay_bags,
@@ -136,7 +135,6 @@ __all__ = [
     "demo_bags",
     "json_safe",
     "latency_percentiles",
-    "load_policy",
     "model_contract",
     "mount_yaw_from_tf",
     "odom_pose",

@@ -21,6 +21,7 @@ import numpy as np
 from mapless.runtime.contract import Contract, contract_summary
 from mapless.runtime.controller import CONTROLLER_DEFAULTS, Controller, ControllerConfig, Policy
 from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.policy_loader import load_policy
 from mapless.runtime.replay.bag import (
     BagTopics,
     TopicInfo,
@@ -103,21 +104,6 @@ def resolve_contract(model: str | os.PathLike[str] | Policy, contract: Contract 
         return model_contract(model) or Contract()
     own = getattr(model, "contract", None)
     return own if isinstance(own, Contract) else Contract()
-
-
-def load_policy(model: str | os.PathLike[str] | Policy, contract: Contract) -> Policy:
-    """An :class:`~mapless.runtime.onnx_policy.OnnxPolicy` for a path (refused if it was made
-    for another contract); objects with ``act`` pass through."""
-    if isinstance(model, str | os.PathLike):
-        from mapless.runtime.onnx_policy import OnnxPolicy
-
-        return OnnxPolicy(model, contract=contract)
-    if not callable(getattr(model, "act", None)):
-        raise MaplessRuntimeError(
-            f"model must be a path to an ONNX policy or an object with act(state); got "
-            f"{type(model).__name__}"
-        )
-    return model
 
 
 def describe_model(model: Any, policy: Policy) -> dict[str, Any]:
