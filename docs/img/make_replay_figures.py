@@ -17,13 +17,12 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from mapless.runtime.data import SHARED_BAGS, existing_shared
 from mapless.runtime.replay import ReplayOptions, demo_bags, replay_bag, replay_bags
 
 REPO = Path(__file__).resolve().parents[2]
 IMG = REPO / "docs" / "img"
-DEFAULT_BAG = (
-    REPO.parent / "shared" / "data" / "bags" / "neato-real-comprobo24" / "obstacle-avoider"
-)
+DEFAULT_BAG = existing_shared(SHARED_BAGS).get("neato")
 DEFAULT_MODEL = REPO / "train" / "pretrained" / "policy.onnx"
 
 
@@ -122,7 +121,7 @@ def _between(text: str, marker: str, body: str) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--bag", type=Path, default=DEFAULT_BAG)
+    parser.add_argument("--bag", type=Path, default=DEFAULT_BAG, required=DEFAULT_BAG is None)
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     parser.add_argument("--prefix", default="replay_neato")
     parser.add_argument("--json", action="store_true", help="also print the summary numbers")

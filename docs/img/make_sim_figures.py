@@ -2,7 +2,7 @@
 
     .venv/bin/python docs/img/make_sim_figures.py
 
-Needs ../shared/data/maps for the map figures (skipped without it).
+Needs the shared maps (mapless.runtime.data) for the map figures (skipped without them).
 """
 
 from __future__ import annotations
@@ -14,12 +14,13 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from mapless.runtime.data import SHARED_MAPS, existing_shared
 from mapless.sim.env import make_env
 from mapless.sim.policies import policy_from_spec
 from mapless.sim.render import render_world
 
 OUT = Path("docs/img")
-MAPS = Path("../shared/data/maps")
+MAPS = existing_shared(SHARED_MAPS)  # the real maps on this machine, by name
 #: The shipped trained policy (mapless.train + mapless export); the heuristic if it is missing.
 PRETRAINED = Path("train/pretrained/policy.onnx")
 POLICY = str(PRETRAINED) if PRETRAINED.exists() else "heuristic"
@@ -45,12 +46,11 @@ def scenarios_png() -> None:
         ("procedural (train)", frame_after("procedural", 3, 30)),
         ("procedural (test)", frame_after("procedural", 4, 30, split="test")),
     ]
-    tb3 = MAPS / "turtlebot3_world" / "map.yaml"
-    if tb3.exists():
-        panels.append(("map: turtlebot3_world", frame_after("map", 0, 40, map_yaml=str(tb3))))
-    depot = MAPS / "nav2" / "depot.yaml"
-    if depot.exists():
-        panels.append(("map: nav2 depot", frame_after("map", 1, 40, map_yaml=str(depot))))
+    shown = (("turtlebot3_world", "turtlebot3_world", 0), ("depot", "nav2 depot", 1))
+    for name, title, seed in shown:
+        if name in MAPS:
+            frame = frame_after("map", seed, 40, map_yaml=str(MAPS[name]))
+            panels.append((f"map: {title}", frame))
     size = panels[0][1].shape[0]
     cols = 3
     rows = (len(panels) + cols - 1) // cols
@@ -76,36 +76,12 @@ def gifs() -> None:
             str(OUT / "sim_procedural.gif"),
         ],
     ]
-    tb3 = MAPS / "turtlebot3_world" / "map.yaml"
-    if tb3.exists():
-        runs.append(
-            [
-                "--scenario",
-                "map",
-                "--map-yaml",
-                str(tb3),
-                "--seed",
-                "3",
-                "--out",
-                str(OUT / "sim_map_turtlebot3_world.gif"),
-            ]
-        )
-    willow = MAPS / "willow_garage" / "willow-2010-02-18-0.10.yaml"
-    if willow.exists():
-        runs.append(
-            [
-                "--scenario",
-                "map",
-                "--map-yaml",
-                str(willow),
-                "--seed",
-                "7",
-                "--frame-stride",
-                "3",
-                "--out",
-                str(OUT / "sim_map_willow_garage.gif"),
-            ]
-        )
+    maps = (("turtlebot3_world", "3", []), ("willow_garage", "7", ["--frame-stride", "3"]))
+    for name, seed, extra in maps:
+        if name in MAPS:
+            out = str(OUT / f"sim_map_{name}.gif")
+            map_args = ["--scenario", "map", "--map-yaml", str(MAPS[name]), "--seed", seed]
+            runs.append([*map_args, *extra, "--out", out])
     for args in runs:
         subprocess.run(
             [
