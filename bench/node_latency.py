@@ -29,6 +29,7 @@ import numpy as np
 
 from mapless.bench.latency import make_scans, stats_us
 from mapless.runtime.ros.launch import NodeProcess, random_domain_id
+from mapless.runtime.stats import percentiles
 from mapless.sim.ros_bridge import SimRobotEndpoint, make_scan
 
 logger = logging.getLogger(__name__)
@@ -113,15 +114,7 @@ def measure_node(
 
 
 def _stats(values: list[float]) -> dict[str, float]:
-    if not values:
-        return {}
-    a = np.asarray(values, dtype=np.float64)
-    return {
-        "p50": float(np.percentile(a, 50)),
-        "p99": float(np.percentile(a, 99)),
-        "max": float(a.max()),
-        "n": float(a.size),
-    }
+    return percentiles(values, (50, 99)) if values else {}
 
 
 def measure_node_latency(

@@ -15,7 +15,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-import numpy as np
+from mapless.runtime.stats import percentiles
 
 
 class Level(enum.IntEnum):
@@ -94,9 +94,8 @@ class LatencyWindow:
     def summary_ms(self) -> dict[str, float]:
         if not self._values:
             return {}
-        a = 1000.0 * np.fromiter(self._values, dtype=np.float64)
-        p50, p99 = np.percentile(a, [50, 99])
-        return {"p50": float(p50), "p99": float(p99), "max": float(a.max())}
+        summary = percentiles(list(self._values), (50, 99), scale=1000.0)
+        return {key: summary[key] for key in ("p50", "p99", "max")}
 
 
 @dataclass

@@ -292,3 +292,13 @@ def test_load_policy_checks_objects() -> None:
         load_policy(Constant(OTHER_CONTRACT), Contract())
     with pytest.raises(MaplessRuntimeError, match="act"):
         load_policy(object(), Contract())  # type: ignore[arg-type]
+
+
+def test_the_node_health_window_summarizes_through_the_one_helper() -> None:
+    from mapless.runtime.health import LatencyWindow
+
+    window = LatencyWindow(size=3)
+    assert window.summary_ms() == {}
+    for seconds in (0.004, 0.001, float("nan"), 0.002, 0.003):  # NaN is dropped; keeps last 3
+        window.add(seconds)
+    assert window.summary_ms() == pytest.approx({"p50": 2.0, "p99": 2.98, "max": 3.0})
