@@ -181,6 +181,18 @@ class CheckpointPolicy:
         return dict(self._meta)
 
 
+def load_policy(
+    path: str | Path, contract: Contract | None = None
+) -> tuple[Policy, dict[str, Any]]:
+    """Old name: use :func:`mapless.runtime.policy_loader.load_policy` (and ``.describe()``).
+    Kept only while other branches move over; to be removed (see /work/notes/board.md)."""
+    from mapless.runtime.policy_loader import load_policy as the_loader
+
+    loaded = the_loader(path, contract if contract is not None else Contract())
+    describe = getattr(loaded, "describe", None)
+    return loaded.act, dict(describe()) if callable(describe) else {"path": str(path)}
+
+
 def shared_maps() -> dict[str, Path]:
     """The real map_server maps in the shared data (:mod:`mapless.runtime.data`) that exist on
     this machine, by name."""
