@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -18,7 +19,6 @@ from mapless.runtime.contract import Contract
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.policy_loader import load_policy
 from mapless.runtime.stats import empty_percentiles, percentile_key, percentiles
-from mapless.sim.outcomes import Outcome
 
 # ----------------------------------------------------------------------------- percentiles
 
@@ -84,7 +84,16 @@ def test_percentiles_are_ordered_and_bounded(values: list[float]) -> None:
 # ----------------------------------------------------------------------------- outcomes
 
 
+def _outcome_enum() -> Any:
+    """mapless.sim's Outcome (the runtime-only Python 3.12 run has no sim extra: skip there)."""
+    pytest.importorskip("gymnasium", reason="mapless.sim needs the sim extra")
+    from mapless.sim.outcomes import Outcome
+
+    return Outcome
+
+
 def test_outcome_codes_and_labels() -> None:
+    Outcome = _outcome_enum()
     assert [(int(o), o.label) for o in Outcome] == [
         (0, "running"),
         (1, "goal"),
@@ -97,6 +106,7 @@ def test_outcome_codes_and_labels() -> None:
 
 
 def test_the_simulator_reports_outcomes_with_the_enum() -> None:
+    Outcome = _outcome_enum()
     from mapless.sim.env import make_vec_env
 
     env = make_vec_env("easy", num_envs=4, max_steps=3)
@@ -236,6 +246,7 @@ OTHER_CONTRACT = Contract(max_range_m=5.0)
 
 
 def test_load_policy_opens_onnx_for_its_contract_and_refuses_another(tmp_path: Path) -> None:
+    pytest.importorskip("onnx", reason="writing a test policy needs onnx")
     from replay_support import write_tiny_policy
 
     path = write_tiny_policy(tmp_path / "tiny.onnx")
