@@ -172,7 +172,8 @@ def make_scans(n_beams: int = 360, count: int = 64, seed: int = 0) -> list[Scan]
 
 
 def default_model() -> Path | None:
-    """The shipped policy (``train/pretrained/policy.onnx``) if this install has it."""
+    """The shipped policy: ``train/pretrained/policy.onnx`` (beside its checkpoint, for the
+    PyTorch comparison) if this install has it, else the runtime's copy."""
     try:
         spec = importlib.util.find_spec("mapless.train")
     except (ImportError, ValueError):
@@ -181,7 +182,9 @@ def default_model() -> Path | None:
         candidate = Path(location) / "pretrained" / "policy.onnx"
         if candidate.is_file():
             return candidate
-    return None
+    from mapless.runtime.assets import policy_onnx
+
+    return policy_onnx()
 
 
 def load_policy(model: str | os.PathLike[str], threads: int = 1) -> Any:

@@ -31,14 +31,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from mapless.runtime.assets import policy_onnx
 from mapless.runtime.contract import Contract
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.replay import LASER_SCAN, ODOMETRY, TWIST, ReplayOptions, open_bag, replay_bag
-from mapless.runtime.version import REPO_ROOT, __version__, git_commit
+from mapless.runtime.version import __version__, git_commit
 
 logger = logging.getLogger(__name__)
 
-DEFAULT_MODEL = REPO_ROOT / "train" / "pretrained" / "policy.onnx"
+DEFAULT_MODEL = policy_onnx()  # the shipped policy (a copy of train/pretrained/policy.onnx)
 
 
 class NumpyStandIn:

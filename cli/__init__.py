@@ -2,7 +2,9 @@
 
 Subcommand modules are imported only when their subcommand runs, so ``mapless replay`` on a
 robot with only the runtime extra never imports torch. Each module defines
-``configure(parser)`` and ``run(args) -> int``.
+``configure(parser)`` and ``run(args) -> int``. A subcommand whose optional dependency is not
+installed exits 2 with one line naming the extra to install; any mapless error exits 2 with one
+line naming the file and the problem.
 """
 
 from __future__ import annotations
@@ -28,6 +30,43 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "inspect": ("mapless.export.inspect", "show an ONNX policy's contract and check it"),
     "replay": ("mapless.runtime.replay_cli", "run a policy on recorded bags, offline"),
     "node": ("mapless.runtime.ros_node", "run the ROS 2 node"),
+}
+
+#: the extra each subcommand needs (pip install 'mapless[EXTRA]'); bench kinds as "bench KIND"
+COMMAND_EXTRAS: dict[str, str] = {
+    "demo": "export,replay,ros",
+    "contract": "runtime",
+    "sim": "sim",
+    "train": "train",
+    "eval": "train",
+    "experiment": "train",
+    "export": "export",
+    "inspect": "runtime",
+    "replay": "replay",
+    "node": "ros",
+    "bench sim": "sim",
+    "bench train": "train",
+    "bench replay": "replay",
+    "bench latency": "runtime",
+}
+
+#: optional third-party module -> the extra that installs it (when the subcommand's own extra
+#: does not: e.g. ``contract --bag`` needs rosbags, from ``replay``)
+MODULE_EXTRAS: dict[str, str] = {
+    "onnxruntime": "runtime",
+    "onnx": "runtime",
+    "rosbags": "replay",
+    "matplotlib": "replay",
+    "rclpy": "ros",
+    "gymnasium": "sim",
+    "pymunk": "sim",
+    "imageio": "sim",
+    "PIL": "sim",
+    "torch": "train",
+    "tensorboard": "train",
+    "tqdm": "train",
+    "onnxscript": "export",
+    "ray": "cluster",
 }
 
 #: ``mapless bench KIND`` -> (module, help)
@@ -63,6 +102,52 @@ def _build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     return parser
 
 
+def _extra_for(missing: str, command: str) -> str | None:
+    """The extra that provides the missing module ``missing``, or None when it is no optional
+    dependency of ours (then the error is a bug, not a missing install)."""
+    top = missing.split(".")[0]
+    if top in MODULE_EXTRAS or top.endswith("_msgs"):
+        own = COMMAND_EXTRAS.get(command, "")
+        needed = MODULE_EXTRAS.get(top, "ros")
+        # the subcommand's own extra, if it includes the missing module's extra
+        return own if own and needed in _extra_closure(own) else needed
+    return None
+
+
+def _extra_closure(extras: str) -> set[str]:
+    """Extras that ``mapless[extras]`` installs (they build on each other)."""
+    builds_on = {
+        "replay": {"runtime"},
+        "ros": {"runtime"},
+        "sim": {"runtime"},
+        "train": {"sim", "runtime"},
+        "export": {"train", "sim", "runtime"},
+        "cluster": {"train", "sim", "runtime"},
+    }
+    out: set[str] = set()
+    for extra in extras.split(","):
+        out |= {extra, *builds_on.get(extra, set())}
+    return out
+
+
+def _missing_extra(exc: ModuleNotFoundError, command: str) -> int | None:
+    """Report a missing optional dependency in one line (exit 2), or None if it is none."""
+    missing = (exc.name or "").split(".")[0]
+    extra = _extra_for(missing, command) if missing else None
+    if extra is None:
+        return None
+    sys.stderr.write(
+        f"mapless {command}: needs the {missing!r} module, which is not installed: "
+        f"pip install 'mapless[{extra}]'\n"
+    )
+    return 2
+
+
+def one_line(text: str) -> str:
+    """``text`` as one line (an error message must not span several)."""
+    return " ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``mapless`` console script."""
     args_list = list(sys.argv[1:] if argv is None else argv)
@@ -76,14 +161,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.parse_args(["bench", "--help"])
         parser.print_help()
         return 0 if (not args_list or wants_help) else 2
+    command = f"bench {known.bench}" if known.command == "bench" else str(known.command)
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
-        sys.stderr.write(
-            f"mapless: this subcommand needs {exc.name!r}, which is not installed; install "
-            "the matching extra, e.g. pip install 'mapless[all]'\n"
-        )
-        return 2
+        code = _missing_extra(exc, command)
+        if code is None:
+            raise
+        return code
     # Rebuild with the module's options attached to its subparser.
     parser = argparse.ArgumentParser(prog="mapless")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -105,8 +190,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(module.run(args) or 0)
     except MaplessError as exc:
-        sys.stderr.write(f"mapless {known.command}: error: {exc}\n")
+        sys.stderr.write(f"mapless {command}: error: {one_line(str(exc))}\n")
         return 2
+    except ModuleNotFoundError as exc:  # a lazy import inside the subcommand
+        code = _missing_extra(exc, command)
+        if code is None:
+            raise
+        return code
     except KeyboardInterrupt:
         sys.stderr.write("mapless: interrupted\n")
         return 130

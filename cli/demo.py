@@ -18,16 +18,18 @@ import argparse
 import logging
 import time
 from collections.abc import Callable
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from mapless.runtime.version import REPO_ROOT
+from mapless.runtime.assets import example_bag
 
 logger = logging.getLogger(__name__)
 
-PRETRAINED_DIR = REPO_ROOT / "train" / "pretrained"
-EXAMPLE_BAG = REPO_ROOT / "tests" / "fixtures" / "example_bag"
-SHARED_BAGS = REPO_ROOT.parent / "shared" / "data" / "bags"
+
+def pretrained_dir() -> Path:
+    """train/pretrained, shipped as package data of mapless.train (found without a checkout)."""
+    return Path(str(resources.files("mapless.train") / "pretrained"))
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -57,7 +59,7 @@ def step_contract(out: Path, args: argparse.Namespace) -> dict[str, Any]:
     contract = Contract()
     print(f"  contract {contract.fingerprint}: robot {contract.robot.name}, 9 sectors, ")
     print(f"  max range {contract.max_range_m} m, control period {contract.control_period_s} s")
-    report = bag_sector_report(EXAMPLE_BAG, contract, 0.0, None, 3)
+    report = bag_sector_report(example_bag(), contract, 0.0, None, 3)
     print(f"  example bag: {report['scans']} scans on {report['topic']}; first sectors (m):")
     for row in report["first_sectors_m"]:
         print("   ", " ".join(f"{d:5.2f}" for d in row))
@@ -76,7 +78,7 @@ def _cli(*argv: str) -> None:
 
 def shipped_checkpoint(args: argparse.Namespace) -> Path:
     """The checkpoint the demo runs: ``--checkpoint``, or the shipped pretrained one."""
-    path: Path = args.checkpoint or PRETRAINED_DIR / "policy.pt"
+    path: Path = args.checkpoint or pretrained_dir() / "policy.pt"
     if not path.exists():
         raise FileNotFoundError(f"the shipped policy {path} is missing; run `make train`")
     return path

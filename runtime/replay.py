@@ -51,6 +51,7 @@ from typing import Any, ClassVar
 import numpy as np
 import numpy.typing as npt
 
+from mapless.runtime.assets import example_bag
 from mapless.runtime.contract import N_SECTORS, STATE_LAYOUT, Contract, contract_summary
 from mapless.runtime.controller import (
     BatchResult,
@@ -1697,8 +1698,8 @@ def json_safe(value: Any) -> Any:
     return value
 
 
-#: The repository's own example recording (simulator, MCAP, 100 scans).
-EXAMPLE_BAG = REPO_ROOT / "tests" / "fixtures" / "example_bag"
+#: The example recording shipped in the package (simulator, MCAP, 100 scans).
+EXAMPLE_BAG = example_bag()
 #: The real recordings next to the repository (../shared/data/bags), when present.
 SHARED_BAGS = (
     REPO_ROOT.parent / "shared" / "data" / "bags" / "neato-real-comprobo24" / "obstacle-avoider",

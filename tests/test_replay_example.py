@@ -1,4 +1,4 @@
-"""The repository's own example bag (tests/fixtures/example_bag, recorded from the simulator):
+"""The example bag shipped in the package (runtime/assets/example_bag, recorded from the simulator):
 its content, its generator, and replay on it, including a round trip that reproduces the
 recorded commands when the recording's own policy is replayed."""
 
@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 from replay_support import read_steps, recompute_summary, write_tiny_policy
 
+from mapless.runtime.assets import example_bag
 from mapless.runtime.replay import (
     LASER_SCAN,
     ODOMETRY,
@@ -23,7 +24,7 @@ from mapless.runtime.replay import (
 )
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
-EXAMPLE = FIXTURES / "example_bag"
+EXAMPLE = example_bag()  # runtime/assets/example_bag, shipped in the package
 
 
 def example_goal(bag: Path = EXAMPLE) -> tuple[float, float]:
