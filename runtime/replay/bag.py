@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mapless.runtime.assets import example_bag
 from mapless.runtime.controller import yaw_from_quaternion
 from mapless.runtime.data import SHARED_BAGS, existing_shared
 from mapless.runtime.errors import MaplessRuntimeError
@@ -28,7 +29,6 @@ from mapless.runtime.replay.messages import (
     TWIST,
     TWIST_STAMPED,
 )
-from mapless.runtime.version import REPO_ROOT
 
 logger = logging.getLogger(__name__)
 
@@ -347,8 +347,8 @@ def mount_yaw_from_tf(reader: Any, scan: TopicInfo) -> tuple[float, str] | None:
     return yaw, "/tf_static " + " <- ".join(reversed(chain))
 
 
-#: The repository's own example recording (simulator, MCAP, 100 scans).
-EXAMPLE_BAG = REPO_ROOT / "tests" / "fixtures" / "example_bag"
+#: The example recording shipped in the package (simulator, MCAP, 100 scans).
+EXAMPLE_BAG = example_bag()
 
 
 def demo_bags(include_shared: bool = True) -> list[Path]:
