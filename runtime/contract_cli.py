@@ -3,7 +3,9 @@
 Without arguments it prints the contract's parameters and fingerprint for a robot profile. With
 ``--bag`` it reads the LaserScan messages of a recording (rosbags, the ``replay`` extra) and
 prints the sectors of the first scans plus how often each sector was blind: the quickest way to
-see whether a new robot's LiDAR driver, mount and field of view fit the policy.
+see whether a new robot's LiDAR driver, mount and field of view fit the policy. Every scan the
+bag's index lists is counted: a bag that loses some (damaged chunk or message) is reported,
+with how many and where, and exits 2; an unopenable bag is one line, exit 2.
 """
 
 from __future__ import annotations
@@ -33,24 +35,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def bag_sector_report(
     bag: Path, contract: Contract, mount_yaw_rad: float, scan_topic: str | None, show: int
 ) -> dict[str, Any]:
-    """Sectors of every LaserScan in a bag: first ``show`` rows, blind rate, fault count."""
-    try:
-        from rosbags.highlevel import AnyReader
-        from rosbags.typesys import Stores, get_typestore
-    except ImportError:
-        raise MaplessRuntimeError(
-            "reading bags needs the 'replay' extra: pip install 'mapless[replay]'"
-        ) from None
-    if not bag.exists():
-        raise MaplessRuntimeError(f"bag {str(bag)!r} does not exist")
+    """Sectors of every LaserScan in a bag: first ``show`` rows, blind rate, fault count, and
+    ``data_loss`` (None, or what the bag's index promises that could not be read).
+
+    Raises:
+        MaplessRuntimeError: missing, foreign or unopenable bag (one line), no LaserScan topic.
+    """
+    from mapless.runtime.replay.accounting import MessageAccount
+    from mapless.runtime.replay.bag import open_bag, reader_errors
+    from mapless.runtime.replay.cdr import decode_scan
+    from mapless.runtime.replay.messages import LASER_SCAN
+
     spec = contract.sector_spec(mount_yaw_rad)
     rows: list[list[float]] = []
     blind = np.zeros(N_SECTORS, dtype=np.int64)
     faults = 0
     count = 0
     geometry_error: str | None = None
-    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
-        scans = [c for c in reader.connections if c.msgtype == "sensor_msgs/msg/LaserScan"]
+    with open_bag(bag) as reader:
+        scans = [c for c in reader.connections if c.msgtype == LASER_SCAN]
         if scan_topic:
             scans = [c for c in scans if c.topic == scan_topic]
         if not scans:
@@ -60,8 +63,16 @@ def bag_sector_report(
                 f"topics found: {topics}"
             )
         topic = scans[0].topic
-        for connection, _, raw in reader.messages(connections=[scans[0]]):
-            msg: Any = reader.deserialize(raw, connection.msgtype)
+        account = MessageAccount(reader, [c for c in scans if c.topic == topic], bag)
+        ros1 = not reader.is2
+        for connection, t_ns, raw in account.messages(reader_errors()):
+            msg: Any = decode_scan(raw, ros1)
+            if msg is None:
+                try:
+                    msg = reader.deserialize(raw, connection.msgtype)
+                except Exception:  # damaged: counted, reported below
+                    account.undecodable(connection.topic, t_ns)
+                    continue
             if count == 0:
                 try:
                     check_scan_geometry(
@@ -79,16 +90,23 @@ def bag_sector_report(
         "bag": str(bag),
         "topic": topic,
         "scans": count,
+        "scans_in_index": account.topics[topic].expected,
         "first_sectors_m": rows,
         "blind_rate_per_sector": [round(float(b) / max(count, 1), 4) for b in blind],
         "fault_scans": faults,
         "geometry_error": geometry_error,
+        "data_loss": None if account.complete else account.summary(),
     }
 
 
 def run(args: argparse.Namespace) -> int:
     """Print the contract (and a bag's sectors)."""
     contract = Contract.for_profile(args.profile)
+    report = None
+    if args.bag is not None:  # read first: an unreadable bag is one line and nothing else
+        report = bag_sector_report(
+            args.bag, contract, args.mount_yaw, args.scan_topic, max(args.show, 0)
+        )
     if args.json:
         print(json.dumps({"fingerprint": contract.fingerprint, **contract.to_dict()}, indent=2))
     else:
@@ -100,11 +118,12 @@ def run(args: argparse.Namespace) -> int:
         )
         print(f"  sectors: {N_SECTORS} over the frontal 180°, max range {contract.max_range_m} m")
         print(f"  control period: {contract.control_period_s} s")
-    if args.bag is not None:
-        report = bag_sector_report(
-            args.bag, contract, args.mount_yaw, args.scan_topic, max(args.show, 0)
+    if report is not None:
+        listed = report["scans_in_index"]
+        print(
+            f"{report['bag']}: {report['scans']} scans on {report['topic']}"
+            + (f" (LOST: the index lists {listed})" if listed != report["scans"] else "")
         )
-        print(f"{report['bag']}: {report['scans']} scans on {report['topic']}")
         if report["geometry_error"]:
             print(f"  GEOMETRY ERROR: {report['geometry_error']}")
         print("  first scans, sectors 0 (right) .. 8 (left), metres:")
@@ -112,4 +131,6 @@ def run(args: argparse.Namespace) -> int:
             print("   ", " ".join(f"{d:5.2f}" for d in row))
         print("  blind rate per sector:", report["blind_rate_per_sector"])
         print(f"  scans with no valid frontal beam (fault): {report['fault_scans']}")
+        if report["data_loss"]:
+            raise MaplessRuntimeError(report["data_loss"])
     return 0

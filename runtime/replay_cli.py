@@ -70,6 +70,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-bag", action="store_true", help="do not write the MCAP output bag")
     parser.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
     parser.add_argument("--force", action="store_true", help="replace an existing --out folder")
+    parser.add_argument(
+        "--allow-partial",
+        action="store_true",
+        help="replay a bag that lost messages (fewer than its index lists, undecodable ones, "
+        "an unreadable chunk) instead of refusing it (exit 2); summary.json's data_loss then "
+        "says how many were lost and where",
+    )
     parser.epilog = (
         f"Without odometry the robot is taken to stand still at the origin and the goal is "
         f"{FIXED_GOAL_NO_ODOM} m (or --goal)."
@@ -142,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
         write_bag=not args.no_bag,
         plots=not args.no_plots,
         overwrite=args.force,
+        allow_partial=args.allow_partial,
     )
     contract = Contract.for_profile(args.profile) if args.profile else None
     result = replay_bags(args.bags, args.model, args.out, options, contract)

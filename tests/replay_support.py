@@ -370,3 +370,44 @@ def recompute_summary(steps: dict[str, list[str]]) -> dict[str, Any]:
         ok = p.size >= 3 and p.std() > 0 and r.std() > 0
         out["angular_correlation"] = float(np.corrcoef(p, r)[0, 1]) if ok else None
     return out
+
+
+def mcap_chunk_records(data: bytes) -> list[tuple[int, int]]:
+    """(file offset, opcode) of every record inside the first chunk of an MCAP file (the
+    format: magic, then records of opcode u8, length u64, body; a chunk's body is start and
+    end time, uncompressed size, CRC, compression string, then its records)."""
+    import struct
+
+    pos = 8  # magic
+    while pos < len(data):
+        op, length = data[pos], struct.unpack_from("<Q", data, pos + 1)[0]
+        body = pos + 9
+        if op == 0x06:  # chunk
+            (n_comp,) = struct.unpack_from("<I", data, body + 28)
+            assert n_comp == 0, "the helper reads uncompressed chunks only"
+            (records_len,) = struct.unpack_from("<Q", data, body + 32)
+            rec, end = body + 40, body + 40 + records_len
+            out = []
+            while rec < end:
+                out.append((rec, data[rec]))
+                rec += 9 + struct.unpack_from("<Q", data, rec + 1)[0]
+            return out
+        pos = body + length
+    raise AssertionError("no chunk in the MCAP file")
+
+
+def garble_mcap_chunk(src: Path, dst: Path, fraction: float = 0.25, n: int = 512) -> int:
+    """Copy the MCAP bag folder ``src`` to ``dst`` with ``n`` random bytes written over its
+    first chunk, starting at the message record ``fraction`` of the way through it; returns
+    the offset."""
+    import shutil
+
+    shutil.copytree(src, dst)
+    mcap = next(dst.glob("*.mcap"))
+    mcap.chmod(0o644)
+    data = bytearray(mcap.read_bytes())
+    messages = [off for off, op in mcap_chunk_records(bytes(data)) if op == 0x05]
+    offset = messages[int(fraction * len(messages))]
+    data[offset : offset + n] = np.random.default_rng(0).bytes(n)
+    mcap.write_bytes(bytes(data))
+    return offset

@@ -164,14 +164,17 @@ def test_damaged_messages_are_skipped_and_counted(store, tmp_path: Path) -> None
             msg = laser_scan(store, 10**18 + k * 2 * 10**8, np.full(360, 1.5))
             data = bytes(store.serialize_cdr(msg, "sensor_msgs/msg/LaserScan"))
             writer.write(conn, 10**18 + k * 2 * 10**8, data[:30] if k in (2, 4) else data)
-    summary = replay_bag(bag, GoalSeekingStub(), tmp_path / "out", FAST)
+    assert "/scan: 2 message(s) could not be decoded" in replay_error(bag, tmp_path / "out")
+    partial = ReplayOptions(plots=False, write_bag=False, allow_partial=True)
+    summary = replay_bag(bag, GoalSeekingStub(), tmp_path / "out", partial)
     assert summary["n_scans"] == 4
-    assert any("skipped 2 message(s) on /scan" in w for w in summary["warnings"])
+    assert summary["data_loss"]["topics"][0]["undecodable"] == 2
+    assert any("lost 2 of 6 messages" in w for w in summary["warnings"])
     only_damaged = tmp_path / "only_damaged"
     with Writer(only_damaged, version=9) as writer:
         conn = writer.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=store)
         writer.write(conn, 10**18, b"\x00\x01\x00\x00garbage")
-    assert "could be decoded" in replay_error(only_damaged, tmp_path / "out2")
+    assert "could be decoded" in replay_error(only_damaged, tmp_path / "out2", partial)
 
 
 def test_odd_scans_become_faults_not_errors(store, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

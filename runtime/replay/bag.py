@@ -160,7 +160,7 @@ _READ_ERRORS: tuple[type[BaseException], ...] = (
 )
 
 
-def _reader_errors() -> tuple[type[BaseException], ...]:
+def reader_errors() -> tuple[type[BaseException], ...]:
     highlevel, rosbag2, typesys = rosbags_modules()
     from rosbags import rosbag1
     from rosbags.serde import SerdeError
@@ -196,7 +196,7 @@ def open_bag(path: str | os.PathLike[str]) -> Iterator[Any]:
     """
     highlevel, _, _ = rosbags_modules()
     bag = resolve_bag_path(path)
-    errors = _reader_errors()
+    errors = reader_errors()
     try:
         reader = highlevel.AnyReader([bag], default_typestore=typestore())
         reader.open()

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 
 from mapless.runtime.controller import BatchResult, Controller
-from mapless.runtime.replay.bag import BagTopics, write_error, writer_errors
+from mapless.runtime.replay.accounting import MessageAccount
+from mapless.runtime.replay.bag import BagTopics, reader_errors, write_error, writer_errors
 from mapless.runtime.replay.cdr import (
     decode_odom_pose,
     decode_scan,
@@ -47,7 +48,8 @@ class ReplayLoop:
     """Feeds one open bag's scan, odometry and command messages to a controller.
 
     After :meth:`run`, ``table`` holds one row per decoded scan, ``cmd_ns``/``cmd_values`` the
-    recorded commands, and the counters what was read, skipped or undecodable.
+    recorded commands, ``account`` what was read of what the bag's index promises (lost
+    messages included), and the odometry counters.
 
     Args:
         reader: an open rosbags AnyReader.
@@ -57,7 +59,7 @@ class ReplayLoop:
         have_odom: whether the bag's odometry is used; without it the robot stands still at
             the origin with always-fresh odometry.
         out_dir: where outputs are written (named in write errors).
-        label: the bag's name in progress messages.
+        bag_path: the bag (named in progress messages and the loss report).
     """
 
     def __init__(
@@ -68,7 +70,7 @@ class ReplayLoop:
         out_bag: OutputBag | None,
         have_odom: bool,
         out_dir: Path,
-        label: str,
+        bag_path: Path,
     ) -> None:
         self.reader = reader
         self.topics = topics
@@ -76,12 +78,11 @@ class ReplayLoop:
         self.out_bag = out_bag
         self.have_odom = have_odom
         self.out_dir = out_dir
-        self.label = label
+        self.label = bag_path.name
         self.total = topics.scan.count
         self.table = StepTable(capacity=max(16, self.total))
         self.odom_count = 0
         self.bad_odom = 0
-        self.undecodable: dict[str, int] = {}
         self.cmd_ns: list[int] = []
         self.cmd_values: list[tuple[float, float]] = []
         self._ros1 = not reader.is2
@@ -98,6 +99,7 @@ class ReplayLoop:
         # the pending batch or -1 for a message that is not a scan).
         self._outbox: list[tuple[Any, int, Any, int]] = []
         self._next_log = time.perf_counter() + PROGRESS_EVERY_S
+        self.account = MessageAccount(reader, self.connections(), bag_path)
 
     def connections(self) -> list[Any]:
         """The reader's connections that the loop reads."""
@@ -116,7 +118,7 @@ class ReplayLoop:
         """Read every message of the chosen topics, in recording order."""
         scan_name = self.topics.scan.name
         odom_name = self.topics.odom.name if self.topics.odom is not None else None
-        for conn, t_ns, raw in self.reader.messages(connections=self.connections()):
+        for conn, t_ns, raw in self.account.messages(reader_errors()):
             topic = conn.topic
             if topic == scan_name:
                 self._on_scan(conn, t_ns, raw)
@@ -136,20 +138,20 @@ class ReplayLoop:
 
     # ----------------------------------------------------------------------- messages
 
-    def _deserialize(self, conn: Any, raw: Any) -> Any:
+    def _deserialize(self, conn: Any, t_ns: int, raw: Any) -> Any:
         """rosbags' decoding (for what the fast decoders do not take), or None when the
-        message is damaged: then it is counted and skipped."""
+        message is damaged: then it is counted as lost and skipped."""
         try:
             return self.reader.deserialize(raw, conn.msgtype)
         except Exception as exc:  # one damaged message: skip it, count it, go on
-            self.undecodable[conn.topic] = self.undecodable.get(conn.topic, 0) + 1
+            self.account.undecodable(conn.topic, t_ns)
             logger.debug("cannot decode a %s on %s: %s", conn.msgtype, conn.topic, exc)
             return None
 
     def _on_scan(self, conn: Any, t_ns: int, raw: Any) -> None:
         scan: Any = decode_scan(raw, self._ros1)
         if scan is None:
-            scan = self._deserialize(conn, raw)
+            scan = self._deserialize(conn, t_ns, raw)
             if scan is None:
                 return
             stamp_s = header_stamp_s(scan)
@@ -176,7 +178,7 @@ class ReplayLoop:
     def _on_odom(self, conn: Any, t_ns: int, raw: Any) -> None:
         odom = decode_odom_pose(raw, self._ros1)
         if odom is None:
-            msg = self._deserialize(conn, raw)
+            msg = self._deserialize(conn, t_ns, raw)
             if msg is None:
                 return
             odom = odom_pose(msg)
@@ -191,7 +193,7 @@ class ReplayLoop:
     def _on_command(self, conn: Any, t_ns: int, raw: Any) -> None:
         cmd = decode_twist(raw, self._cmd_type, self._ros1)
         if cmd is None:
-            msg = self._deserialize(conn, raw)
+            msg = self._deserialize(conn, t_ns, raw)
             if msg is None:
                 return
             cmd = twist_of(msg, self._cmd_type)

@@ -4,6 +4,7 @@ write steps.csv, summary.json, plots and the output bag into an atomically renam
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import gc
 import json
@@ -28,6 +29,7 @@ from mapless.runtime.replay.bag import (
     bag_storage,
     mount_yaw_from_tf,
     open_bag,
+    reader_errors,
     resolve_bag_path,
     select_topics,
     write_error,
@@ -65,6 +67,9 @@ class ReplayOptions:
         write_bag: write the MCAP output bag.
         plots: write the PNG plots.
         overwrite: replace an existing output folder.
+        allow_partial: replay a bag that lost messages (fewer than its index promises,
+            undecodable ones, an unreadable chunk) instead of refusing it; summary.json's
+            ``data_loss`` then says how many were lost and where.
     """
 
     scan_topic: str | None = None
@@ -79,6 +84,7 @@ class ReplayOptions:
     write_bag: bool = True
     plots: bool = True
     overwrite: bool = False
+    allow_partial: bool = False
 
 
 def model_contract(path: str | os.PathLike[str]) -> Contract | None:
@@ -136,15 +142,16 @@ def last_odom_pose(reader: Any, odom: TopicInfo) -> tuple[float, float, float] |
     conns = [c for c in reader.connections if c.topic == odom.name and c.msgtype == ODOMETRY]
     ros1 = not reader.is2
     last: tuple[float, float, float] | None = None
-    for conn, _, raw in reader.messages(connections=conns):
-        pose = decode_odom_pose(raw, ros1)
-        if pose is None:
-            try:
-                pose = odom_pose(reader.deserialize(raw, conn.msgtype))
-            except Exception:  # a damaged message; the main pass counts it
-                continue
-        if math.isfinite(pose[0]) and math.isfinite(pose[1]) and math.isfinite(pose[2]):
-            last = pose
+    with contextlib.suppress(*reader_errors()):  # an unreadable chunk: the main pass counts it
+        for conn, _, raw in reader.messages(connections=conns):
+            pose = decode_odom_pose(raw, ros1)
+            if pose is None:
+                try:
+                    pose = odom_pose(reader.deserialize(raw, conn.msgtype))
+                except Exception:  # a damaged message; the main pass counts it
+                    continue
+            if math.isfinite(pose[0]) and math.isfinite(pose[1]) and math.isfinite(pose[2]):
+                last = pose
     return last
 
 
@@ -252,16 +259,18 @@ class _BagReplay:
                 out_bag = OutputBag(tmp / "replay_bag", reader, topics) if opts.write_bag else None
             except (OSError, *writer_errors()) as exc:
                 raise write_error(tmp, exc) from None
-            loop = ReplayLoop(
-                reader, topics, controller, out_bag, have_odom, tmp, self.bag_path.name
-            )
+            loop = ReplayLoop(reader, topics, controller, out_bag, have_odom, tmp, self.bag_path)
             loop.run()
         if loop.bad_odom:
             self._warn(f"ignored {loop.bad_odom} odometry message(s) with a non-finite pose")
-        for topic, count in loop.undecodable.items():
-            self._warn(
-                f"skipped {count} message(s) on {topic} that could not be decoded (damaged data)"
-            )
+        account = loop.account
+        if not account.complete:
+            if not opts.allow_partial:
+                raise MaplessRuntimeError(
+                    f"{account.summary()}; nothing written (--allow-partial replays what "
+                    "could be read and records the loss in summary.json)"
+                )
+            self._warn(account.summary())
         table = loop.table
         if table.n == 0:
             raise MaplessRuntimeError(
@@ -416,6 +425,7 @@ class _BagReplay:
             **numbers,
             "first_fault_detail": next(iter(fault_details.values()), ""),
             "fault_details": fault_details,
+            "data_loss": loop.account.to_json(),
             "warnings": self.warnings,
         }
 
