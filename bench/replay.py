@@ -1,18 +1,23 @@
-"""``mapless bench replay``: bag-replay throughput, scans per second, end to end.
+"""``mapless bench replay``: end-to-end replay speed as a ratio to rosbags' own read + decode.
 
-Writes a synthetic ROS 2 bag (sqlite3, written with rosbags) of a robot in a room: 360-beam
-LaserScans at 5 Hz with odometry and recorded cmd_vel at the same rate, then measures
+The bag (default): the real Hokuyo recording in ../shared/data/bags (1,265 scans of 512
+beams, ROS 1) repeated to ``--scans`` scans (40,000 by default) in one ROS 1 bag, the raw
+message bytes copied with recording times shifted. Without the shared data (or with
+``--synthetic``) a generated ROS 2 sqlite3 bag of a robot in a room (360-beam scans with
+odometry and recorded commands at 5 Hz) is used instead.
 
-* ``read_raw``: rosbags alone iterating the bag's messages (the floor, for scale);
-* ``read_decode``: reading and decoding the scans;
-* ``replay_core``: :func:`~mapless.runtime.replay.replay_bag` writing steps.csv and
-  summary.json (no plots, no output bag);
-* ``replay_bag``: the same plus the MCAP output bag;
-* ``replay_full``: every output (MCAP bag and PNG plots).
+In the same run, each repeat measures, in fresh processes pinned to one core with ``taskset``
+(when available), in alternating order:
 
-Each is reported as scans/s (bag scans divided by wall time). The policy is the shipped
-``train/pretrained/policy.onnx`` unless ``--model`` names another; without either, a numpy
-stand-in with the same interface is used and the result says so.
+* ``floor``: rosbags alone, reading every LaserScan of the bag and deserializing it with
+  rosbags' own deserializer; the rate counts only that loop (its interpreter start-up and
+  imports are left out, which favours the floor);
+* ``mapless``: ``mapless replay BAG --model M --out DIR --no-plots --no-bag`` as a user runs
+  it, timed from process start to exit: interpreter start-up, imports, policy load, every
+  scan through the controller, steps.csv and summary.json.
+
+It prints and writes to JSON the medians and the ratio ``mapless / floor`` (scans per second);
+the target is at least 0.5.
 """
 
 from __future__ import annotations
@@ -21,36 +26,49 @@ import argparse
 import json
 import logging
 import math
+import os
 import platform
 import shutil
+import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
-from mapless.runtime.contract import Contract
 from mapless.runtime.errors import MaplessRuntimeError
-from mapless.runtime.replay import LASER_SCAN, ODOMETRY, TWIST, ReplayOptions, open_bag, replay_bag
+from mapless.runtime.replay import LASER_SCAN, ODOMETRY, SHARED_BAGS, TWIST, open_bag
 from mapless.runtime.version import REPO_ROOT, __version__, git_commit
 
 logger = logging.getLogger(__name__)
 
 DEFAULT_MODEL = REPO_ROOT / "train" / "pretrained" / "policy.onnx"
+#: The real recording the default bench bag repeats (ROS 1, 1,265 Hokuyo scans).
+HOKUYO_BAG = SHARED_BAGS[2]
+#: The ratio the issue asks for: mapless end to end >= half of rosbags' read + decode rate.
+TARGET_RATIO = 0.5
 
-
-class NumpyStandIn:
-    """A fixed linear+tanh policy in numpy: used only when no ONNX policy exists."""
-
-    def __init__(self) -> None:
-        rng = np.random.default_rng(0)
-        self.w = rng.normal(0.0, 0.3, size=(14, 2)).astype(np.float32)
-
-    def act(self, state: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-        out: npt.NDArray[np.float32] = np.tanh(state @ self.w)
-        return out
+#: The floor, run as ``python -c FLOOR_SCRIPT BAG``: prints the number of scans and the
+#: seconds the read + deserialize loop took (imports and opening excluded).
+FLOOR_SCRIPT = """
+import sys, time
+from pathlib import Path
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+with AnyReader([Path(sys.argv[1])], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
+    conns = [c for c in r.connections if c.msgtype == "sensor_msgs/msg/LaserScan"]
+    deserialize = r.deserialize
+    n = 0
+    t0 = time.perf_counter()
+    for c, _, raw in r.messages(connections=conns):
+        deserialize(raw, c.msgtype)
+        n += 1
+    dt = time.perf_counter() - t0
+print(n, dt)
+"""
 
 
 def write_bench_bag(path: Path, n_scans: int, beams: int = 360, seed: int = 0) -> Path:
@@ -127,91 +145,176 @@ def write_bench_bag(path: Path, n_scans: int, beams: int = 360, seed: int = 0) -
     return path
 
 
-def _time_read(bag: Path, decode: bool) -> tuple[float, int, int]:
+def write_repeated_bag(src: Path, dst: Path, n_scans: int) -> Path:
+    """A ROS 1 bag with the LaserScan messages of the ROS 1 bag ``src`` repeated until there
+    are ``n_scans``: the raw bytes copied, recording times shifted by the source's duration
+    (plus one scan period) each round, so the copy is a longer recording of the same sensor."""
+    from rosbags.rosbag1 import Reader, Writer
+
+    with Reader(src) as reader:
+        conns = [c for c in reader.connections if c.msgtype == LASER_SCAN]
+        if not conns:
+            raise MaplessRuntimeError(f"{src} has no LaserScan messages to repeat")
+        messages = [(t, bytes(raw)) for _, t, raw in reader.messages(connections=conns)]
+        conn = conns[0]
+    times = np.array([t for t, _ in messages], dtype=np.int64)
+    period = int(np.median(np.diff(times))) if times.size > 1 else 100_000_000
+    span = int(times[-1] - times[0]) + period
+    with Writer(dst) as writer:
+        out = writer.add_connection(
+            conn.topic, conn.msgtype, msgdef=conn.msgdef.data, md5sum=conn.digest
+        )
+        for k in range(n_scans):
+            rnd, i = divmod(k, len(messages))
+            t, raw = messages[i]
+            writer.write(out, t + rnd * span, raw)
+    return dst
+
+
+def _pin() -> list[str]:
+    """``taskset -c CPU`` for the last CPU this process may use, when taskset exists."""
+    if shutil.which("taskset") is None or not hasattr(os, "sched_getaffinity"):
+        return []
+    return ["taskset", "-c", str(max(os.sched_getaffinity(0)))]
+
+
+def _mapless_command() -> list[str]:
+    """How a user starts mapless: the console script next to this interpreter."""
+    script = Path(sys.executable).with_name("mapless")
+    if script.exists():
+        return [str(script)]
+    found = shutil.which("mapless")
+    if found is None:
+        raise MaplessRuntimeError("bench replay needs the `mapless` console script on PATH")
+    return [found]
+
+
+def _run(cmd: list[str]) -> tuple[float, str]:
+    """Run a command; (wall seconds from start to exit, stdout)."""
     t0 = time.perf_counter()
-    n_msgs = n_scans = 0
-    with open_bag(bag) as reader:
-        scans = [c for c in reader.connections if c.msgtype == LASER_SCAN]
-        conns = scans if decode else reader.connections
-        for conn, _, raw in reader.messages(connections=conns):
-            n_msgs += 1
-            if conn.msgtype == LASER_SCAN:
-                n_scans += 1
-                if decode:
-                    reader.deserialize(raw, conn.msgtype)
-    return time.perf_counter() - t0, n_msgs, n_scans
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["no output"]
+        raise MaplessRuntimeError(f"{' '.join(cmd[:4])} ... failed: {tail[0]}")
+    return wall, proc.stdout
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux /proc/cpuinfo), else platform.processor()."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _loadavg() -> float | None:
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return None
+
+
+def _cpus() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 0
 
 
 def run_bench(
-    n_scans: int = 20_000, model: Path | None = None, repeats: int = 3, beams: int = 360
+    n_scans: int = 40_000,
+    model: Path | None = None,
+    repeats: int = 3,
+    synthetic: bool = False,
+    work_dir: Path | None = None,
 ) -> dict[str, Any]:
-    """Measure replay throughput on a synthetic bag; returns the result record."""
-    model_path = model if model is not None else (DEFAULT_MODEL if DEFAULT_MODEL.exists() else None)
-    policy: Any
-    contract = Contract()
-    if model_path is not None:
-        from mapless.runtime.onnx_policy import OnnxPolicy
-
-        policy = OnnxPolicy(model_path, contract=contract)
-        model_desc = str(model_path)
-    else:
-        policy = NumpyStandIn()
-        model_desc = "numpy stand-in (no ONNX policy found at train/pretrained/policy.onnx)"
-        logger.warning("no ONNX policy: timing with a numpy stand-in policy")
-    work = Path(tempfile.mkdtemp(prefix="mapless-bench-replay-"))
+    """Measure the floor and mapless end to end on the same bag; returns the result record."""
+    model_path = model if model is not None else DEFAULT_MODEL
+    if not model_path.exists():
+        raise MaplessRuntimeError(
+            f"no ONNX policy at {str(model_path)!r}; pass --model (e.g. one from `mapless export`)"
+        )
+    work = Path(tempfile.mkdtemp(prefix="mapless-bench-replay-", dir=work_dir))
     try:
-        bag = write_bench_bag(work / "bench_bag", n_scans, beams)
-        results: dict[str, list[float]] = {
-            "read_raw": [],
-            "read_decode": [],
-            "replay_core": [],
-            "replay_bag": [],
-            "replay_full": [],
-        }
-        cpu: dict[str, list[float]] = {k: [] for k in results}
-        msgs_per_s: list[float] = []
-
-        def timed(stage: str, fn: Any) -> Any:
-            w0, c0 = time.perf_counter(), time.process_time()
-            value = fn()
-            results[stage].append(n_scans / (time.perf_counter() - w0))
-            cpu[stage].append(n_scans / max(time.process_time() - c0, 1e-9))
-            return value
-
+        if not synthetic and HOKUYO_BAG.exists():
+            bag = write_repeated_bag(HOKUYO_BAG, work / "hokuyo_repeated.bag", n_scans)
+            source = f"{HOKUYO_BAG.name} (real Hokuyo, 512 beams, ROS 1) repeated"
+        else:
+            if not synthetic:
+                logger.warning("%s is missing: using a synthetic bag", HOKUYO_BAG)
+            bag = write_bench_bag(work / "synthetic_bag", n_scans)
+            source = "synthetic ROS 2 sqlite3 bag (360 beams, odometry and cmd_vel at 5 Hz)"
+        with open_bag(bag) as reader:
+            messages = sum(int(c.msgcount) for c in reader.connections)
+        pin = _pin()
+        floor_cmd = [*pin, sys.executable, "-c", FLOOR_SCRIPT, str(bag)]
+        out = work / "out"
+        replay_cmd = [
+            *pin,
+            *_mapless_command(),
+            "replay",
+            str(bag),
+            "--model",
+            str(model_path),
+            "--out",
+            str(out),
+            "--no-plots",
+            "--no-bag",
+            "--force",
+        ]
+        load_start = _loadavg()
+        floor_rates: list[float] = []
+        floor_startup_rates: list[float] = []
+        mapless_rates: list[float] = []
         for r in range(repeats):
-            n_msgs = timed("read_raw", lambda: _time_read(bag, decode=False))[1]
-            msgs_per_s.append(n_msgs * results["read_raw"][-1] / n_scans)
-            timed("read_decode", lambda: _time_read(bag, decode=True))
-            for stage, options in (
-                ("replay_core", ReplayOptions(plots=False, write_bag=False, goal=(5.0, 0.0))),
-                ("replay_bag", ReplayOptions(plots=False, goal=(5.0, 0.0))),
-                ("replay_full", ReplayOptions(goal=(5.0, 0.0))),
-            ):
-                out = work / f"{stage}{r}"
-                summary = timed(
-                    stage, lambda o=options, d=out: replay_bag(bag, policy, d, o, contract)
-                )
-                assert summary["n_scans"] == n_scans
-                shutil.rmtree(out, ignore_errors=True)
+            order = ("floor", "mapless") if r % 2 == 0 else ("mapless", "floor")
+            for which in order:
+                if which == "floor":
+                    wall, stdout = _run(floor_cmd)
+                    n, loop_s = stdout.split()
+                    if int(n) != n_scans:
+                        raise MaplessRuntimeError(f"floor read {n} scans, expected {n_scans}")
+                    floor_rates.append(n_scans / float(loop_s))
+                    floor_startup_rates.append(n_scans / wall)
+                else:
+                    wall, _ = _run(replay_cmd)
+                    summary = json.loads((out / "summary.json").read_text())
+                    if summary["n_scans"] != n_scans or summary["data_loss"] is not None:
+                        raise MaplessRuntimeError("the replay did not read every scan")
+                    mapless_rates.append(n_scans / wall)
+            logger.info(
+                "repeat %d: floor %.0f scans/s, mapless %.0f scans/s",
+                r + 1,
+                floor_rates[-1],
+                mapless_rates[-1],
+            )
+        floor = statistics.median(floor_rates)
+        mapless = statistics.median(mapless_rates)
         return {
             "benchmark": "replay",
             "command": f"mapless bench replay --scans {n_scans} --repeats {repeats}"
-            + (f" --model {model}" if model is not None else ""),
+            + (f" --model {model}" if model is not None else "")
+            + (" --synthetic" if synthetic else ""),
+            "bag": source,
             "scans": n_scans,
-            "beams": beams,
-            "messages_in_bag": n_scans * 3,
-            "model": model_desc,
-            "policy_steps": summary["n_policy_steps"],
-            "inference_us_p50": summary["inference_us"]["p50"],
+            "messages_in_bag": messages,
+            "model": str(model_path),
             "repeats": repeats,
-            "scans_per_s_best": {k: max(v) for k, v in results.items()},
-            "scans_per_s_all": results,
-            "scans_per_cpu_s_best": {k: max(v) for k, v in cpu.items()},
-            "scans_per_cpu_s_all": cpu,
-            "load_average_1min_at_end": _loadavg(),
-            "rosbags_raw_messages_per_s_best": max(msgs_per_s),
-            "target_scans_per_s": 20_000,
+            "pinned": " ".join(pin) or "no (taskset not found)",
+            "floor_scans_per_s_median": floor,
+            "floor_with_startup_scans_per_s_median": statistics.median(floor_startup_rates),
+            "mapless_end_to_end_scans_per_s_median": mapless,
+            "ratio": mapless / floor,
+            "target_ratio": TARGET_RATIO,
+            "target_met": mapless / floor >= TARGET_RATIO,
+            "floor_scans_per_s_all": floor_rates,
+            "floor_with_startup_scans_per_s_all": floor_startup_rates,
+            "mapless_end_to_end_scans_per_s_all": mapless_rates,
+            "policy_steps": summary["n_policy_steps"],
+            "load_average_1min": {"start": load_start, "end": _loadavg()},
             "machine": {
+                "cpu": cpu_model(),
                 "cpus": _cpus(),
                 "platform": platform.platform(),
                 "python": platform.python_version(),
@@ -224,52 +327,42 @@ def run_bench(
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _loadavg() -> float | None:
-    import os
-
-    try:
-        return os.getloadavg()[0]
-    except OSError:
-        return None
-
-
-def _cpus() -> int:
-    import os
-
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 0
-
-
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the benchmark's options."""
-    parser.add_argument("--scans", type=int, default=20_000, help="scans in the synthetic bag")
-    parser.add_argument("--beams", type=int, default=360, help="beams per scan")
-    parser.add_argument("--repeats", type=int, default=3, help="best of this many runs")
+    parser.add_argument("--scans", type=int, default=40_000, help="scans in the bench bag")
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats (median)")
     parser.add_argument("--model", type=Path, help="ONNX policy (default: the shipped one)")
+    parser.add_argument(
+        "--synthetic",
+        action="store_true",
+        help="a generated ROS 2 bag instead of the repeated real Hokuyo recording",
+    )
     parser.add_argument("--out", type=Path, help="write the result as JSON here")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the benchmark and print scans/s per stage."""
-    if args.scans < 10 or args.repeats < 1 or args.beams < 10:
-        raise MaplessRuntimeError("--scans and --beams must be >= 10, --repeats >= 1")
-    result = run_bench(args.scans, args.model, args.repeats, args.beams)
-    best = result["scans_per_s_best"]
+    """Run the benchmark and print both rates and the ratio."""
+    if args.scans < 10 or args.repeats < 1:
+        raise MaplessRuntimeError("--scans must be >= 10 and --repeats >= 1")
+    result = run_bench(args.scans, args.model, args.repeats, args.synthetic)
     print(
-        f"replay benchmark: {result['scans']} scans x {result['beams']} beams, "
-        f"model {result['model']}, best of {result['repeats']}"
+        f"replay benchmark: {result['scans']:,} scans, {result['bag']}, median of "
+        f"{result['repeats']} interleaved repeats, pinned: {result['pinned']}"
     )
-    print(f"  rosbags raw read       {result['rosbags_raw_messages_per_s_best']:>10,.0f} msgs/s")
-    for key, label in (
-        ("read_raw", "rosbags raw read, all"),
-        ("read_decode", "read + rosbags decode"),
-        ("replay_core", "replay (csv+json)"),
-        ("replay_bag", "replay (+MCAP bag)"),
-        ("replay_full", "replay (all outputs)"),
-    ):
-        per_cpu = result["scans_per_cpu_s_best"][key]
-        print(f"  {label:<22} {best[key]:>10,.0f} scans/s  ({per_cpu:>9,.0f} per CPU-second)")
-    print(f"  target                 {result['target_scans_per_s']:>10,} scans/s (replay core)")
-    print(f"  load average (1 min)   {result['load_average_1min_at_end']}")
+    print(f"  CPU {result['machine']['cpu']}, load average {result['load_average_1min']}")
+    print(
+        f"  floor: rosbags read + deserialize   {result['floor_scans_per_s_median']:>10,.0f} "
+        f"scans/s (with its start-up: {result['floor_with_startup_scans_per_s_median']:,.0f})"
+    )
+    mapless = result["mapless_end_to_end_scans_per_s_median"]
+    print(
+        f"  mapless replay, end to end         {mapless:>10,.0f} scans/s "
+        "(start-up, steps.csv, summary.json included)"
+    )
+    print(
+        f"  ratio {result['ratio']:.2f} (target >= {TARGET_RATIO}): "
+        + ("met" if result["target_met"] else "NOT met")
+    )
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=2) + "\n")

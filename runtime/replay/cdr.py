@@ -104,43 +104,34 @@ def _trailing_ok(raw: bytes | memoryview, end: int, pad: int) -> bool:
     return end <= len(raw) <= end + pad
 
 
-def decode_scan(raw: bytes | memoryview, ros1: bool) -> DecodedScan | None:
-    """A serialized sensor_msgs/LaserScan, or None when it is not in the expected layout."""
-    if not ros1:
-        return _decode_scan_cdr(raw)
-    base = _start(raw, ros1)
-    if base < 0:
-        return None
-    try:
-        stamp, text, pos = _header_end(raw, base, ros1)
-        frame = bytes(raw[text : pos if ros1 else max(pos - 1, text)]).decode("utf-8", "replace")
-        pos = _aligned(pos, base, 4, ros1)
-        a_min, a_max, a_inc, _, _, r_min, r_max, count = _SCAN_FIELDS.unpack_from(raw, pos)
-        pos += _SCAN_FIELDS.size
-        if 4 * count > len(raw) - pos:
-            return None
-        ranges = np.frombuffer(raw, dtype="<f4", count=count, offset=pos)
-        pos += 4 * count
-        (n_int,) = _U32.unpack_from(raw, pos)
-        if not _trailing_ok(raw, pos + 4 + 4 * n_int, 3):
-            return None
-    except struct.error:
-        return None
-    return DecodedScan(a_min, a_max, a_inc, r_min, r_max, ranges, frame, stamp)
+#: What :func:`scan_fields` returns: (angle_min, angle_max, angle_increment, range_min,
+#: range_max, offset of the ranges in the buffer, number of ranges, frame_id, stamp seconds).
+ScanFields = tuple[float, float, float, float, float, int, int, str, float]
 
 
-def _decode_scan_cdr(raw: bytes | memoryview) -> DecodedScan | None:
-    """:func:`decode_scan` for ROS 2 CDR, written out because it runs for every scan."""
+def scan_fields(raw: bytes | memoryview, ros1: bool) -> ScanFields | None:
+    """A serialized sensor_msgs/LaserScan's fields, with where its ranges are (little-endian
+    float32 at ``offset``), or None when it is not in the expected layout.
+
+    Written out for each format because it runs once per scan; the ranges are not copied
+    (replay joins the ranges of a batch of scans and makes one array of them)."""
     size = len(raw)
-    if size < 16 or raw[0] != 0 or raw[1] != 1:
-        return None
     try:
-        sec, nsec, n = _HEADER.unpack_from(raw, 4)
-        end = 16 + n
-        if end > size:
-            return None
-        frame = str(raw[16 : end - 1], "utf-8", "replace") if n else ""
-        pos = 4 + ((end - 1) & -4)  # align to 4 after the CDR header: 4 + ceil4(end - 4)
+        if ros1:  # Header: seq, stamp, frame_id (no NUL); then the fields, unaligned
+            sec, nsec, n = _HEADER.unpack_from(raw, 4)
+            pos = 16 + n
+            if pos > size:
+                return None
+            frame = str(raw[16:pos], "utf-8", "replace")
+        else:  # after the 4-byte CDR header: stamp, frame_id (NUL counted), aligned fields
+            if size < 16 or raw[0] != 0 or raw[1] != 1:
+                return None
+            sec, nsec, n = _HEADER.unpack_from(raw, 4)
+            end = 16 + n
+            if end > size:
+                return None
+            frame = str(raw[16 : end - 1], "utf-8", "replace") if n else ""
+            pos = 4 + ((end - 1) & -4)  # align to 4 after the CDR header: 4 + ceil4(end - 4)
         a_min, a_max, a_inc, _, _, r_min, r_max, count = _SCAN_FIELDS.unpack_from(raw, pos)
         pos += 32
         stop = pos + 4 * count
@@ -150,10 +141,20 @@ def _decode_scan_cdr(raw: bytes | memoryview) -> DecodedScan | None:
         end = stop + 4 + 4 * n_int
         if not end <= size <= end + 3:
             return None
-        ranges = np.frombuffer(raw, dtype="<f4", count=count, offset=pos)
     except struct.error:
         return None
-    return DecodedScan(a_min, a_max, a_inc, r_min, r_max, ranges, frame, sec + 1e-9 * nsec)
+    return a_min, a_max, a_inc, r_min, r_max, pos, count, frame, sec + 1e-9 * nsec
+
+
+def decode_scan(raw: bytes | memoryview, ros1: bool) -> DecodedScan | None:
+    """A serialized sensor_msgs/LaserScan, or None when it is not in the expected layout; the
+    ranges are a numpy view of ``raw`` (np.frombuffer at their offset, no copy)."""
+    fields = scan_fields(raw, ros1)
+    if fields is None:
+        return None
+    a_min, a_max, a_inc, r_min, r_max, offset, count, frame, stamp = fields
+    ranges = np.frombuffer(raw, dtype="<f4", count=count, offset=offset)
+    return DecodedScan(a_min, a_max, a_inc, r_min, r_max, ranges, frame, stamp)
 
 
 #: nav_msgs/Odometry after child_frame_id: pose 7 + 36 doubles, twist 6 + 36 doubles.

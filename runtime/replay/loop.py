@@ -23,10 +23,10 @@ from mapless.runtime.replay.accounting import MessageAccount
 from mapless.runtime.replay.bag import BagTopics, reader_errors, write_error, writer_errors
 from mapless.runtime.replay.cdr import (
     decode_odom_pose,
-    decode_scan,
     decode_twist,
     header_stamp_s,
     odom_pose,
+    scan_fields,
     twist_of,
 )
 from mapless.runtime.replay.messages import LASER_SCAN, ODOMETRY, TF_MESSAGE, TF_TOPICS, TWIST
@@ -92,7 +92,7 @@ class ReplayLoop:
         self._pose: Pose = _NO_POSE
         self._pose_s = math.nan
         # Scans of one geometry wait here and go to the controller as one batch:
-        # (t_ns, header stamp, scan, pose, pose time).
+        # (t_ns, header stamp, ranges as little-endian float32 bytes, pose, pose time).
         self._pending: list[tuple[int, float, Any, Pose, float]] = []
         self._pending_key: tuple[Any, ...] | None = None
         # Messages for the output bag since the last flush: (connection, t_ns, raw, row in
@@ -149,23 +149,21 @@ class ReplayLoop:
             return None
 
     def _on_scan(self, conn: Any, t_ns: int, raw: Any) -> None:
-        scan: Any = decode_scan(raw, self._ros1)
-        if scan is None:
+        fields = scan_fields(raw, self._ros1)
+        if fields is not None:
+            a_min, _, a_inc, r_min, r_max, offset, count, frame, stamp_s = fields
+            ranges = raw[offset : offset + 4 * count]  # little-endian float32 bytes
+        else:
             scan = self._deserialize(conn, t_ns, raw)
             if scan is None:
                 return
             stamp_s = header_stamp_s(scan)
             frame = str(getattr(getattr(scan, "header", None), "frame_id", ""))
-        else:
-            stamp_s, frame = scan.stamp_s, scan.frame_id
-        key = (
-            scan.angle_min,
-            scan.angle_increment,
-            scan.range_min,
-            scan.range_max,
-            int(np.size(scan.ranges)),
-            frame,
-        )
+            a_min, a_inc = scan.angle_min, scan.angle_increment
+            r_min, r_max = scan.range_min, scan.range_max
+            ranges = np.asarray(scan.ranges, dtype="<f4").tobytes()
+            count = len(ranges) // 4
+        key = (a_min, a_inc, r_min, r_max, count, frame)
         if key != self._pending_key or len(self._pending) >= REPLAY_BATCH:
             self._flush()
             self._pending_key = key
@@ -173,7 +171,7 @@ class ReplayLoop:
             self._pose, self._pose_s = (0.0, 0.0, 0.0), t_ns * 1e-9
         if self.out_bag is not None:
             self._outbox.append((conn, t_ns, raw, len(self._pending)))
-        self._pending.append((t_ns, stamp_s, scan, self._pose, self._pose_s))
+        self._pending.append((t_ns, stamp_s, ranges, self._pose, self._pose_s))
 
     def _on_odom(self, conn: Any, t_ns: int, raw: Any) -> None:
         odom = decode_odom_pose(raw, self._ros1)
@@ -212,7 +210,10 @@ class ReplayLoop:
         batch: BatchResult | None = None
         if pending and self._pending_key is not None:
             a_min, a_inc, r_min, r_max, beams, frame = self._pending_key
-            ranges = np.stack([np.asarray(row[2].ranges) for row in pending])
+            # One array for the batch from the scans' range bytes (one copy, no per-scan
+            # numpy call).
+            ranges = np.frombuffer(b"".join([row[2] for row in pending]), dtype="<f4")
+            ranges = ranges.reshape(len(pending), beams)
             poses = np.array([row[3] for row in pending], dtype=np.float64)
             batch = self.controller.on_scan_batch(
                 ranges,
