@@ -11,7 +11,6 @@ import functools
 import logging
 import math
 import os
-import sqlite3
 import struct
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -146,21 +145,11 @@ def _corrupt(path: Path, exc: BaseException) -> MaplessRuntimeError:
     )
 
 
-#: What rosbags (and the storage libraries under it) raise for a damaged file.
-_READ_ERRORS: tuple[type[BaseException], ...] = (
-    OSError,
-    EOFError,
-    sqlite3.Error,
-    struct.error,
-    ValueError,
-    KeyError,
-    IndexError,
-    AssertionError,
-    UnicodeDecodeError,
-)
-
-
+@functools.cache
 def reader_errors() -> tuple[type[BaseException], ...]:
+    """What rosbags (and the storage libraries under it) raise for a damaged file."""
+    import sqlite3  # here, not at import: `mapless replay` starts faster
+
     highlevel, rosbag2, typesys = rosbags_modules()
     from rosbags import rosbag1
     from rosbags.serde import SerdeError
@@ -171,7 +160,15 @@ def reader_errors() -> tuple[type[BaseException], ...]:
         rosbag2.ReaderError,
         SerdeError,
         typesys.TypesysError,
-        *_READ_ERRORS,
+        OSError,
+        EOFError,
+        sqlite3.Error,
+        struct.error,
+        ValueError,
+        KeyError,
+        IndexError,
+        AssertionError,
+        UnicodeDecodeError,
     )
 
 
