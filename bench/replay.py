@@ -306,6 +306,7 @@ def run_bench(
             "floor_with_startup_scans_per_s_median": statistics.median(floor_startup_rates),
             "mapless_end_to_end_scans_per_s_median": mapless,
             "ratio": mapless / floor,
+            "ratio_per_repeat": [m / f for f, m in zip(floor_rates, mapless_rates, strict=True)],
             "target_ratio": TARGET_RATIO,
             "target_met": mapless / floor >= TARGET_RATIO,
             "floor_scans_per_s_all": floor_rates,
@@ -359,8 +360,9 @@ def run(args: argparse.Namespace) -> int:
         f"  mapless replay, end to end         {mapless:>10,.0f} scans/s "
         "(start-up, steps.csv, summary.json included)"
     )
+    per_repeat = ", ".join(f"{r:.2f}" for r in result["ratio_per_repeat"])
     print(
-        f"  ratio {result['ratio']:.2f} (target >= {TARGET_RATIO}): "
+        f"  ratio {result['ratio']:.2f} (per repeat: {per_repeat}; target >= {TARGET_RATIO}): "
         + ("met" if result["target_met"] else "NOT met")
     )
     if args.out:
