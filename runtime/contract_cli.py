@@ -42,7 +42,7 @@ def bag_sector_report(
         MaplessRuntimeError: missing, foreign or unopenable bag (one line), no LaserScan topic.
     """
     from mapless.runtime.replay.accounting import MessageAccount
-    from mapless.runtime.replay.bag import open_bag, reader_errors
+    from mapless.runtime.replay.bag import open_bag
     from mapless.runtime.replay.cdr import decode_scan
     from mapless.runtime.replay.messages import LASER_SCAN
 
@@ -65,7 +65,7 @@ def bag_sector_report(
         topic = scans[0].topic
         account = MessageAccount(reader, [c for c in scans if c.topic == topic], bag)
         ros1 = not reader.is2
-        for connection, t_ns, raw in account.messages(reader_errors()):
+        for connection, t_ns, raw in account.messages():
             msg: Any = decode_scan(raw, ros1)
             if msg is None:
                 try:

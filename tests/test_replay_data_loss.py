@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from replay_support import (
     GoalSeekingStub,
+    _rebuild,
     garble_mcap_chunk,
     laser_scan,
     simple_bag_messages,
@@ -149,3 +150,39 @@ def test_undecodable_scans_are_counted_as_lost(
     line = one_line(capsys.readouterr().err)
     assert "lost 2 of 6 messages" in line and "2 message(s) could not be decoded" in line
     assert "at 0.40 s, 0.80 s" in line  # where: their recording times
+
+
+def test_unreadable_chunk_stops_reading_and_says_where(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A ROS 1 bag of LZ4 chunks with one chunk garbled: rosbags cannot go on after it."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store, store1 = typestore(), get_typestore(Stores.ROS1_NOETIC)
+    bag = tmp_path / "lz4.bag"
+    writer = Writer(bag)
+    writer.set_compression(Writer.CompressionFormat.LZ4)
+    writer.chunk_threshold = 4096  # a chunk every few scans
+    with writer:
+        conn = writer.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=store1)
+        for k in range(40):
+            t_ns = 10**18 + k * 2 * 10**8
+            msg = _rebuild(laser_scan(store, t_ns, np.full(360, 1.0 + 0.01 * k)), store1)
+            writer.write(conn, t_ns, store1.serialize_ros1(msg, conn.msgtype))
+    data = bytearray(bag.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 64] = np.random.default_rng(0).bytes(64)
+    bag.write_bytes(bytes(data))
+    with pytest.raises(MaplessRuntimeError) as info:
+        replay_bag(bag, GoalSeekingStub(), tmp_path / "out", FAST)
+    message = str(info.value)
+    assert "corrupt or truncated" in message and "of 40 messages" in message
+    assert "reading stopped after" in message
+    partial = dataclasses.replace(FAST, allow_partial=True)
+    summary = replay_bag(bag, GoalSeekingStub(), tmp_path / "out", partial)
+    loss = summary["data_loss"]
+    assert loss["read_error"] and 0 < summary["n_scans"] < 40
+    assert loss["lost"] == 40 - summary["n_scans"]
+    assert main(["contract", "--bag", str(bag)]) == 2
+    assert "reading stopped after" in one_line(capsys.readouterr().err)

@@ -79,15 +79,19 @@ class MessageAccount:
         except Exception:  # an empty or index-less bag has no times
             self.start_ns = self.end_ns = 0
 
-    def messages(self, errors: tuple[type[BaseException], ...]) -> Iterator[tuple[Any, int, Any]]:
-        """The reader's messages; a read error in ``errors`` ends the stream and is recorded."""
+    def messages(self) -> Iterator[tuple[Any, int, Any]]:
+        """The reader's messages, counted; a read error (an unreadable chunk: bad
+        compression, a broken record) ends the stream and is recorded, not raised.
+
+        Only the reader's own failures are caught here: an exception in the caller's loop
+        body is not raised inside this generator."""
         times = {c.topic: self.topics[c.topic].times for c in self.connections}
         t_ns = None
         try:
             for conn, t_ns, raw in self.reader.messages(connections=self.connections):
                 times[conn.topic].append(t_ns)
                 yield conn, t_ns, raw
-        except errors as exc:
+        except Exception as exc:  # whatever the storage library raises for damaged data
             text = " ".join(str(exc).split()) or "no detail"
             self.read_error = f"{type(exc).__name__}: {text[:300]}"
             logger.debug("reading %s stopped: %s", self.bag, self.read_error)

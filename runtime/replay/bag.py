@@ -162,6 +162,7 @@ def reader_errors() -> tuple[type[BaseException], ...]:
         typesys.TypesysError,
         OSError,
         EOFError,
+        RuntimeError,  # lz4 (compressed ROS 1 chunks)
         sqlite3.Error,
         struct.error,
         ValueError,

@@ -20,7 +20,7 @@ import numpy as np
 
 from mapless.runtime.controller import BatchResult, Controller
 from mapless.runtime.replay.accounting import MessageAccount
-from mapless.runtime.replay.bag import BagTopics, reader_errors, write_error, writer_errors
+from mapless.runtime.replay.bag import BagTopics, write_error, writer_errors
 from mapless.runtime.replay.cdr import (
     decode_odom_pose,
     decode_twist,
@@ -118,7 +118,7 @@ class ReplayLoop:
         """Read every message of the chosen topics, in recording order."""
         scan_name = self.topics.scan.name
         odom_name = self.topics.odom.name if self.topics.odom is not None else None
-        for conn, t_ns, raw in self.account.messages(reader_errors()):
+        for conn, t_ns, raw in self.account.messages():
             topic = conn.topic
             if topic == scan_name:
                 self._on_scan(conn, t_ns, raw)

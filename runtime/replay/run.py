@@ -29,7 +29,6 @@ from mapless.runtime.replay.bag import (
     bag_storage,
     mount_yaw_from_tf,
     open_bag,
-    reader_errors,
     resolve_bag_path,
     select_topics,
     write_error,
@@ -142,7 +141,7 @@ def last_odom_pose(reader: Any, odom: TopicInfo) -> tuple[float, float, float] |
     conns = [c for c in reader.connections if c.topic == odom.name and c.msgtype == ODOMETRY]
     ros1 = not reader.is2
     last: tuple[float, float, float] | None = None
-    with contextlib.suppress(*reader_errors()):  # an unreadable chunk: the main pass counts it
+    with contextlib.suppress(Exception):  # an unreadable chunk: the main pass counts it
         for conn, _, raw in reader.messages(connections=conns):
             pose = decode_odom_pose(raw, ros1)
             if pose is None:
