@@ -11,7 +11,6 @@ import functools
 import logging
 import math
 import os
-import sqlite3
 import struct
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -147,21 +146,11 @@ def _corrupt(path: Path, exc: BaseException) -> MaplessRuntimeError:
     )
 
 
-#: What rosbags (and the storage libraries under it) raise for a damaged file.
-_READ_ERRORS: tuple[type[BaseException], ...] = (
-    OSError,
-    EOFError,
-    sqlite3.Error,
-    struct.error,
-    ValueError,
-    KeyError,
-    IndexError,
-    AssertionError,
-    UnicodeDecodeError,
-)
+@functools.cache
+def reader_errors() -> tuple[type[BaseException], ...]:
+    """What rosbags (and the storage libraries under it) raise for a damaged file."""
+    import sqlite3  # here, not at import: `mapless replay` starts faster
 
-
-def _reader_errors() -> tuple[type[BaseException], ...]:
     highlevel, rosbag2, typesys = rosbags_modules()
     from rosbags import rosbag1
     from rosbags.serde import SerdeError
@@ -172,7 +161,16 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
         rosbag2.ReaderError,
         SerdeError,
         typesys.TypesysError,
-        *_READ_ERRORS,
+        OSError,
+        EOFError,
+        RuntimeError,  # lz4 (compressed ROS 1 chunks)
+        sqlite3.Error,
+        struct.error,
+        ValueError,
+        KeyError,
+        IndexError,
+        AssertionError,
+        UnicodeDecodeError,
     )
 
 
@@ -197,7 +195,7 @@ def open_bag(path: str | os.PathLike[str]) -> Iterator[Any]:
     """
     highlevel, _, _ = rosbags_modules()
     bag = resolve_bag_path(path)
-    errors = _reader_errors()
+    errors = reader_errors()
     try:
         reader = highlevel.AnyReader([bag], default_typestore=typestore())
         reader.open()
