@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck unit train lock clean
+.PHONY: demo test lint typecheck unit train lock clean fuzz
 
 $(STAMP): requirements.lock pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info[:2] == (3, 11), f"mapless needs Python 3.11, found {sys.version.split()[0]}: set PYTHON=/path/to/python3.11"'
@@ -32,6 +32,12 @@ unit: $(STAMP)
 # Train a fresh policy to the stopping criterion (see docs/training.md).
 train: $(STAMP)
 	$(BIN)/mapless train --arch residual --scenario procedural
+
+# The controller's safety properties on 10^6 mutated real scans (docs/reliability.md); not in
+# `make test`. Prints the counts and exits non-zero on any violation.
+FUZZ_CASES ?= 1000000
+fuzz: $(STAMP)
+	nice -n 10 $(BIN)/python tests/fuzz_controller.py --cases $(FUZZ_CASES)
 
 lock: $(STAMP)
 	$(BIN)/python .ci/lock.py

@@ -219,7 +219,7 @@ def _as_float(scan: Any, name: str) -> float:
             f"expected a LaserScan-like object with field {name!r}; got a "
             f"{type(scan).__name__} without it"
         ) from None
-    if isinstance(value, str | bytes):
+    if isinstance(value, str | bytes | bool | np.bool_):
         raise MaplessRuntimeError(
             f"scan field {name!r} must be a number, got {type(value).__name__} {value!r}"
         )
@@ -340,8 +340,9 @@ def sectors_from_ranges(
     # Distances are never negative, whatever range_min a driver reports.
     # range_min = +inf leaves no finite reading valid (and -inf readings at max_range); the
     # callers (compute_sectors, compute_sectors_batch) refuse non-finite limits before this.
-    lo = np.float32(max(range_min, 0.0)) if not math.isnan(range_min) else np.float32(np.inf)
-    hi = np.float32(range_max) if not math.isnan(range_max) else np.float32(-np.inf)
+    with np.errstate(over="ignore"):  # limits beyond float32 (1e300) become ±inf
+        lo = np.float32(max(range_min, 0.0)) if not math.isnan(range_min) else np.float32(np.inf)
+        hi = np.float32(range_max) if not math.isnan(range_max) else np.float32(-np.inf)
     if single and layout.order.size:
         return _sectors_one(r, layout, lo, hi, max_r)
     with np.errstate(invalid="ignore"):

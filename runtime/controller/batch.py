@@ -148,16 +148,19 @@ class BatchResult:
         )
 
 
-def _float_column(values: Any, size: int | None = None) -> npt.NDArray[np.float64]:
-    """``values`` flattened to float64; entries that are no float (None, huge ints) are NaN."""
-    try:
+def _numbers(values: Any, flatten: bool = False) -> tuple[npt.NDArray[np.float64], list[Any]]:
+    """``values`` flattened as float64 with each entry that the one-scan path would refuse
+    (NaN, ±inf, huge ints, booleans, strings, None) as NaN, plus the original entries for
+    the rows that go through that path."""
+    if isinstance(values, np.ndarray) and values.dtype.kind == "f":
         column = np.asarray(values, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError, OverflowError):
-        flat = np.asarray(values, dtype=object).reshape(-1)
-        column = np.array([result_stamp(v) for v in flat.tolist()], dtype=np.float64)
-    if size is not None and column.size != size:
-        raise MaplessRuntimeError(f"expected {size} numbers, got {column.size}")
-    return column
+        return column, column.tolist()
+    if isinstance(values, np.ndarray) or flatten:
+        originals = list(np.asarray(values, dtype=object).reshape(-1).tolist())
+    else:
+        originals = list(values)  # a list of stamps: each entry is one scan's, even a list
+    column = np.array([result_stamp(v) for v in originals], dtype=np.float64)
+    return column, originals
 
 
 def _zero_commands(n: int) -> WheelCommands:
@@ -207,27 +210,34 @@ def on_scan_batch(
         odom_stamps_s: (N,) when each of those odometry poses was received.
         frame_id: the scans' frame (checked only with ``expected_frame``).
     """
-    stamps = _float_column(stamps_s)
+    stamps, stamps_in = _numbers(stamps_s)
     n = int(stamps.size)
     r = np.asarray(ranges)
     if poses is not None:
-        p = _float_column(poses, n * 3).reshape(n, 3)
-        o = _float_column(odom_stamps_s, n)
+        p, _ = _numbers(poses, flatten=True)
+        if p.size != 3 * n:
+            raise MaplessRuntimeError(f"poses has {p.size} numbers for {n} scans; expected (N, 3)")
+        p = p.reshape(n, 3)
+        o, odom_in = _numbers(odom_stamps_s)
+        if o.size != n:
+            raise MaplessRuntimeError(f"odom_stamps_s has {o.size} entries for {n} scans")
         new_odom: npt.NDArray[np.bool_] = np.asarray(np.isfinite(p).all(axis=1))
     else:
         p = np.zeros((n, 3))
         o = np.zeros(n)
+        odom_in = o.tolist()
         new_odom = np.zeros(n, dtype=np.bool_)
 
     def scan(i: int) -> Scan:
-        return Scan(angle_min, angle_increment, range_min, range_max, r[i], frame_id=frame_id)
+        row = r[i] if r.ndim >= 1 and i < r.shape[0] else None  # None: scan_invalid
+        return Scan(angle_min, angle_increment, range_min, range_max, row, frame_id=frame_id)
 
     def one_by_one() -> BatchResult:
         results = []
         for i in range(n):
             if new_odom[i]:
-                ctrl.update_odom(p[i, 0], p[i, 1], p[i, 2], o[i])
-            results.append(ctrl.on_scan(scan(i), float(stamps[i])))
+                ctrl.update_odom(p[i, 0], p[i, 1], p[i, 2], odom_in[i])
+            results.append(ctrl.on_scan(scan(i), stamps_in[i]))
         return BatchResult.from_steps(results)
 
     if (
