@@ -93,7 +93,9 @@ def _to_onnx_bytes(module: torch.nn.Module, arch: str) -> tuple[bytes, str]:
     for key, value in sorted(meta.items()):
         prop = model.metadata_props.add()
         prop.key, prop.value = key, value
-    return model.SerializeToString(), exporter
+    from mapless.export.metadata import stamp_integrity
+
+    return stamp_integrity(model), exporter
 
 
 def synthetic_model(arch: str = "residual", seed: int = 0) -> ActorCritic:

@@ -239,7 +239,7 @@ def export_module(
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        _write_bytes(tmp, model.SerializeToString())
+        _write_bytes(tmp, md.stamp_integrity(model))
         try:
             parity = verify_file(tmp, module, contract, **verify)
         except MaplessError as exc:
@@ -249,7 +249,7 @@ def export_module(
                 f"{target}: not written, parity check failed: " + "; ".join(parity.failures())
             )
         md.set_metadata(model, {op.KEY_PARITY: md.canonical_json(parity.to_dict())})
-        data = model.SerializeToString()
+        data = md.stamp_integrity(model)  # last: covers the parity entry too
         _write_bytes(tmp, data)
         os.replace(tmp, target)
         _fsync_dir(target.parent)

@@ -21,6 +21,7 @@ import onnx
 
 from mapless.runtime import onnx_policy as op
 from mapless.runtime.contract import ACTION_DIM, CONTRACT_VERSION, STATE_DIM, Contract
+from mapless.runtime.integrity import model_digest
 from mapless.runtime.version import __version__, git_commit
 
 
@@ -118,6 +119,24 @@ def set_metadata(model: onnx.ModelProto, entries: Mapping[str, str]) -> None:
         prop = model.metadata_props.add()
         prop.key = key
         prop.value = str(value)
+
+
+def stamp_integrity(model: onnx.ModelProto) -> bytes:
+    """Record the integrity hash in ``model`` and return its final serialized bytes.
+
+    The hash (:func:`mapless.runtime.integrity.model_digest`) covers the serialized model
+    without the hash's own entry, so this must be the last change before writing: any later
+    edit of the graph, weights or metadata makes the loader refuse the file.
+    """
+    stale = [i for i, p in enumerate(model.metadata_props) if p.key == op.KEY_INTEGRITY]
+    for i in reversed(stale):
+        del model.metadata_props[i]
+    digest = model_digest(model.SerializeToString(), op.KEY_INTEGRITY)
+    set_metadata(model, {op.KEY_INTEGRITY: digest})
+    data = model.SerializeToString()
+    if model_digest(data, op.KEY_INTEGRITY) != digest:  # the entry must be removable as bytes
+        raise RuntimeError("integrity hash does not survive serialization")
+    return data
 
 
 def get_metadata(model: onnx.ModelProto) -> dict[str, str]:

@@ -29,6 +29,7 @@ import onnxruntime as ort
 
 from mapless.runtime.contract import ACTION_DIM, STATE_DIM, Contract
 from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.integrity import model_digest
 
 logger = logging.getLogger(__name__)
 
@@ -69,6 +70,8 @@ KEY_EXPORT_DATE = "mapless.export_date"
 KEY_EXPORTER = "mapless.exporter"
 KEY_OPSET = "mapless.opset"
 KEY_PARITY = "mapless.parity"
+#: ``sha256:<hex>`` of the file without this entry (:func:`mapless.runtime.integrity.model_digest`).
+KEY_INTEGRITY = "mapless.integrity"
 
 #: Keys a file must carry for :class:`OnnxPolicy` to load it.
 REQUIRED_KEYS: tuple[str, ...] = (
@@ -209,6 +212,35 @@ def check_metadata(metadata: Mapping[str, str], contract: Contract, what: str) -
     contract.check_matches(params, metadata[KEY_CONTRACT_FINGERPRINT], what)
 
 
+def check_integrity(model: bytes, metadata: Mapping[str, str], what: str) -> None:
+    """Refuse a file whose bytes changed after export (graph, weights or metadata).
+
+    A file without the hash (exported before it existed, or built by hand) loads with a
+    warning that says how to re-export it; see docs/reliability.md for why it is not refused.
+    """
+    stored = metadata.get(KEY_INTEGRITY)
+    name = Path(what).name
+    if stored is None:
+        logger.warning(
+            "%s: carries no integrity hash (%s; exported before mapless recorded one): its "
+            "weights cannot be verified. Re-export it with `mapless export CHECKPOINT -o %s`",
+            what,
+            KEY_INTEGRITY,
+            name,
+        )
+        return
+    try:
+        found = model_digest(model, KEY_INTEGRITY)
+    except MaplessRuntimeError as exc:
+        raise MaplessRuntimeError(f"{what}: {exc}") from None
+    if found != stored:
+        raise MaplessRuntimeError(
+            f"{what}: refusing a modified policy file: its graph, weights or metadata changed "
+            f"after export (expected {stored}, found {found}); restore the original or "
+            f"re-export it with `mapless export CHECKPOINT -o {name}`"
+        )
+
+
 def _dims(shape: Any) -> list[Any]:
     return list(shape) if isinstance(shape, list | tuple) else []
 
@@ -266,7 +298,8 @@ class OnnxPolicy:
 
     Raises:
         MaplessRuntimeError: missing, empty, truncated or corrupt file; an ONNX model without
-            mapless metadata; another contract; a graph with the wrong inputs or outputs.
+            mapless metadata; another contract; a file modified after export (integrity
+            hash); a graph with the wrong inputs or outputs.
     """
 
     def __init__(
@@ -285,6 +318,7 @@ class OnnxPolicy:
         self._session = create_session(model, what, intra_op_threads)
         self.metadata: dict[str, str] = read_metadata(self._session)
         check_metadata(self.metadata, self.contract, what)
+        check_integrity(model, self.metadata, what)
         check_io(self._session, what)
         # One preallocated input and output buffer, bound once, for the single-state path.
         self._obs1: FloatArray = np.zeros((1, self.obs_dim), dtype=np.float32)
@@ -435,6 +469,7 @@ __all__ = [
     "KEY_GIT_COMMIT",
     "KEY_GRAPH",
     "KEY_INPUT",
+    "KEY_INTEGRITY",
     "KEY_OBS_DIM",
     "KEY_OPSET",
     "KEY_OUTPUT",
@@ -448,6 +483,7 @@ __all__ = [
     "OUTPUT_NAME",
     "REQUIRED_KEYS",
     "OnnxPolicy",
+    "check_integrity",
     "check_io",
     "check_metadata",
     "create_session",

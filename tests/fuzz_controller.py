@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import array
 import itertools
+import logging
 import math
 import os
 import sys
@@ -550,6 +551,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     shared = Path(os.environ.get("MAPLESS_SHARED_DATA", here.parent.parent / "shared" / "data"))
     parser.add_argument("--bags", type=Path, default=shared / "bags")
     args = parser.parse_args(argv)
+    # The controller logs every refused input; a million of them would swamp the report.
+    logging.disable(logging.CRITICAL)
     if not args.bags.is_dir():
         print(f"fuzz: no recordings at {args.bags} (set --bags)", file=sys.stderr)
         return 2

@@ -82,8 +82,10 @@ def stamp(model: onnx.ModelProto, contract: Contract) -> onnx.ModelProto:
 
 
 def write(tmp_path: Path, model: onnx.ModelProto, name: str = "policy.onnx") -> Path:
+    """Write ``model``; a mapless policy gets its integrity hash, as ``mapless export`` does."""
     path = tmp_path / name
-    path.write_bytes(model.SerializeToString())
+    ours = any(p.key == op.KEY_FORMAT for p in model.metadata_props)
+    path.write_bytes(md.stamp_integrity(model) if ours else model.SerializeToString())
     return path
 
 
@@ -294,3 +296,103 @@ def test_wrong_input_at_act(policy: OnnxPolicy, bad: np.ndarray) -> None:
         policy.act(bad)
     assert str(policy.path) in str(info.value)
     assert info.value.__cause__ is None
+
+
+# --------------------------------------------------------------------------- integrity (14.5)
+
+
+def _weights_offset(data: bytes, model: onnx.ModelProto) -> int:
+    """Where the largest initializer's raw bytes sit in the serialized file."""
+    raw = max((t.raw_data for t in model.graph.initializer), key=len)
+    offset = data.find(raw)
+    assert offset >= 0 and len(raw) > 0
+    return offset
+
+
+def big_linear_model() -> onnx.ModelProto:
+    """A graph with more than 4 KiB of weights (obs -> 14x128 -> 128x2 -> clip)."""
+    rng = np.random.default_rng(3)
+    w1 = rng.normal(0.0, 0.3, (STATE_DIM, 128)).astype(np.float32)
+    w2 = rng.normal(0.0, 0.3, (128, ACTION_DIM)).astype(np.float32)
+    nodes = [
+        helper.make_node("MatMul", ["obs", "W1"], ["h"]),
+        helper.make_node("Tanh", ["h"], ["t"]),
+        helper.make_node("MatMul", ["t", "W2"], ["raw"]),
+        helper.make_node("Clip", ["raw", "lo", "hi"], ["action"]),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "big",
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", STATE_DIM])],
+        [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["batch", ACTION_DIM])],
+        [
+            numpy_helper.from_array(w1, "W1"),
+            numpy_helper.from_array(w2, "W2"),
+            numpy_helper.from_array(np.array(-1.0, dtype=np.float32), "lo"),
+            numpy_helper.from_array(np.array(1.0, dtype=np.float32), "hi"),
+        ],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    model.ir_version = 10
+    return stamp(model, Contract())
+
+
+def test_exported_file_carries_an_integrity_hash_that_verifies(policy: OnnxPolicy) -> None:
+    from mapless.runtime.integrity import model_digest
+
+    stored = policy.metadata[op.KEY_INTEGRITY]
+    assert stored.startswith("sha256:") and len(stored) == len("sha256:") + 64
+    assert model_digest(policy.path.read_bytes(), op.KEY_INTEGRITY) == stored
+    # The hash is that of the file without its own entry (computable without onnx).
+    model = onnx.load(str(policy.path))
+    keep = [p for p in model.metadata_props if p.key != op.KEY_INTEGRITY]
+    del model.metadata_props[:]
+    model.metadata_props.extend(keep)
+    import hashlib
+
+    assert stored == "sha256:" + hashlib.sha256(model.SerializeToString()).hexdigest()
+
+
+def test_4kib_of_corrupted_weights_are_refused(tmp_path: Path) -> None:
+    """Issue 14 defect 6: a file with 4 KiB of its weights overwritten loaded and ran (NaN)."""
+    model = big_linear_model()
+    path = write(tmp_path, model, "policy.onnx")
+    OnnxPolicy(path)  # the intact file loads
+    data = bytearray(path.read_bytes())
+    start = _weights_offset(bytes(data), model)
+    data[start : start + 4096] = np.random.default_rng(0).bytes(4096)
+    corrupt = tmp_path / "corrupt.onnx"
+    corrupt.write_bytes(bytes(data))
+    err = _refused(corrupt, "refusing a modified policy file")
+    message = str(err)
+    assert "\n" not in message and "mapless export" in message
+    assert f"expected {OnnxPolicy(path).metadata[op.KEY_INTEGRITY]}, found sha256:" in message
+
+
+def test_edited_metadata_is_refused_too(tmp_path: Path, policy_file: Path) -> None:
+    model = onnx.load(str(policy_file))
+    md.set_metadata(model, {op.KEY_ARCHITECTURE: "something else"})
+    edited = tmp_path / "edited.onnx"
+    edited.write_bytes(model.SerializeToString())  # hash entry kept, not recomputed
+    _refused(edited, "refusing a modified policy file")
+
+
+def test_file_without_a_hash_loads_with_a_warning(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    path = tmp_path / "old.onnx"
+    path.write_bytes(stamp(linear_model(), Contract()).SerializeToString())  # pre-hash export
+    with caplog.at_level("WARNING", logger="mapless.runtime.onnx_policy"):
+        OnnxPolicy(path)
+    assert any(
+        "no integrity hash" in r.message and "mapless export" in r.message for r in caplog.records
+    )
+
+
+def test_shipped_policy_carries_a_verified_hash() -> None:
+    from conftest import REPO_ROOT
+
+    shipped = REPO_ROOT / "train" / "pretrained" / "policy.onnx"
+    if not shipped.exists():
+        pytest.skip(f"{shipped} is not in this checkout")
+    assert OnnxPolicy(shipped).metadata[op.KEY_INTEGRITY].startswith("sha256:")
