@@ -336,13 +336,7 @@ def sectors_from_ranges(
         raise MaplessRuntimeError(
             f"ranges have {r2.shape[1]} beams but the scan geometry has {layout.n_beams}"
         )
-    max_r = np.float32(max_range_m)
-    # Distances are never negative, whatever range_min a driver reports.
-    # range_min = +inf leaves no finite reading valid (and -inf readings at max_range); the
-    # callers (compute_sectors, compute_sectors_batch) refuse non-finite limits before this.
-    with np.errstate(over="ignore"):  # limits beyond float32 (1e300) become ±inf
-        lo = np.float32(max(range_min, 0.0)) if not math.isnan(range_min) else np.float32(np.inf)
-        hi = np.float32(range_max) if not math.isnan(range_max) else np.float32(-np.inf)
+    lo, hi, max_r = reading_limits(range_min, range_max, max_range_m)
     if single and layout.order.size:
         return _sectors_one(r, layout, lo, hi, max_r)
     with np.errstate(invalid="ignore"):
@@ -364,6 +358,32 @@ def sectors_from_ranges(
 
 
 _INF32 = np.float32(np.inf)
+
+
+def reading_limits(
+    range_min: float, range_max: float, max_range_m: float
+) -> tuple[np.float32, np.float32, np.float32]:
+    """The float32 (lo, hi, max_range) that readings are compared with (docs/contract.md)."""
+    # Distances are never negative, whatever range_min a driver reports. range_min = +inf
+    # leaves no finite reading valid (and -inf readings at max_range); compute_sectors and
+    # compute_sectors_batch refuse non-finite limits before this.
+    with np.errstate(over="ignore"):  # limits beyond float32 (1e300) become ±inf
+        lo = np.float32(max(range_min, 0.0)) if not math.isnan(range_min) else np.float32(np.inf)
+        hi = np.float32(range_max) if not math.isnan(range_max) else np.float32(-np.inf)
+    return lo, hi, np.float32(max_range_m)
+
+
+def sectors_one_scan(
+    r: npt.NDArray[np.float32],
+    layout: SectorLayout,
+    lo: np.float32,
+    hi: np.float32,
+    max_r: np.float32,
+) -> Sectors:
+    """:func:`sectors_from_ranges` for one float32 scan whose layout has in-field beams, with
+    the limits of :func:`reading_limits` computed once: the controller's cached per-scan path.
+    """
+    return _sectors_one(r, layout, lo, hi, max_r)
 
 
 def _sectors_one(
@@ -798,6 +818,11 @@ def _clip_one(value: float, limit: float) -> float:
     return -limit if value < -limit else limit if value > limit else value
 
 
+def command_from_pair(left: float, right: float, robot: RobotProfile) -> WheelCommands:
+    """``actions_to_commands((left, right), robot)`` for two Python floats (bit-identical)."""
+    return _command_one(_sanitize_one(left), _sanitize_one(right), robot)
+
+
 def _command_one(left: float, right: float, robot: RobotProfile) -> WheelCommands:
     """:func:`actions_to_commands` for one sanitized action, in Python floats.
 
@@ -916,16 +941,19 @@ __all__ = [
     "build_states",
     "check_range_limits",
     "check_scan_geometry",
+    "command_from_pair",
     "compute_sectors",
     "compute_sectors_batch",
     "contract_summary",
     "fingerprint_of",
     "finite_float",
     "goal_in_robot_frame",
+    "reading_limits",
     "sanitize_actions",
     "scan_to_sectors",
     "sector_layout",
     "sectors_from_ranges",
+    "sectors_one_scan",
     "wheel_radps_to_actions",
     "wrap_angle",
     "zero_command",

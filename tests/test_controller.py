@@ -526,3 +526,41 @@ def test_batch_with_bad_stamps_equals_one_by_one() -> None:
     assert_same_controller_state(seq_ctrl, bat_ctrl)
     faults = {s.fault for s in seq}
     assert {Fault.STAMP_INVALID, Fault.ODOM_INVALID, Fault.ODOM_STALE} <= faults
+
+
+# --------------------------------------------------------------------------- per-scan path
+# on_scan caches everything that depends only on the scan geometry for float32 ranges (numpy,
+# rclpy's array.array('f')); every other form takes compute_sectors' general path. Same results.
+
+
+@pytest.mark.parametrize(
+    "geometry",
+    [(0.0, 2 * math.pi / 360, 360), (-math.pi, math.pi / 180, 361), (-1.5708, 0.0061359, 512)],
+)
+def test_cached_per_scan_path_equals_the_general_path(geometry: tuple[float, float, int]) -> None:
+    import array
+
+    from mapless.runtime.contract import compute_sectors
+
+    angle_min, inc, n = geometry
+    rng = np.random.default_rng(n)
+    fast, general = Controller(WobblyPolicy(1)), Controller(WobblyPolicy(1))
+    for ctrl in (fast, general):
+        ctrl.set_goal(2.0, 1.0)
+    for i in range(60):
+        r = rng.uniform(0.0, 6.0, n).astype(np.float32)
+        r[rng.random(n) < 0.2] = rng.choice([np.nan, np.inf, -np.inf, 0.0, 100.0])
+        if i % 10 == 9:
+            r[:] = np.nan
+        range_min, range_max = [(0.12, 3.5), (0.02, 5.0), (-1.0, 2.0), (4.0, 3.0)][i % 4]
+        stamp = 0.2 * (i + 1)
+        for ctrl in (fast, general):
+            ctrl.update_odom(0.1 * (i % 3), -0.1, 0.3 * i, stamp)
+        ranges = r if i % 2 else array.array("f", r.tolist())
+        a = fast.on_scan(Scan(angle_min, inc, range_min, range_max, ranges), stamp)
+        b = general.on_scan(Scan(angle_min, inc, range_min, range_max, r.tolist()), stamp)
+        assert_same_steps([b], [a])
+        reference = compute_sectors(Scan(angle_min, inc, range_min, range_max, r.tolist()))
+        assert a.sectors is not None
+        np.testing.assert_array_equal(a.sectors.distances, reference.distances)
+    assert fast._fast is not None  # the cached path was taken

@@ -13,6 +13,7 @@ the controller cannot drive safely it commands zero and says why in ``StepResult
 
 from __future__ import annotations
 
+import array
 import logging
 import math
 import time
@@ -22,12 +23,19 @@ import numpy as np
 import numpy.typing as npt
 
 from mapless.runtime.contract import (
+    Scan,
+    SectorLayout,
+    Sectors,
     SectorSpec,
     WheelCommands,
     actions_to_commands,
     build_state,
     check_scan_geometry,
+    command_from_pair,
     compute_sectors,
+    reading_limits,
+    sector_layout,
+    sectors_one_scan,
     zero_command,
 )
 from mapless.runtime.controller import batch
@@ -47,6 +55,18 @@ from mapless.runtime.controller.types import (
 from mapless.runtime.errors import MaplessRuntimeError
 
 logger = logging.getLogger(__name__)
+
+#: What the per-scan path caches for one scan geometry: (angle_min, angle_increment,
+#: range_min, range_max, beams), the beam -> sector layout, the float32 reading limits
+#: (lo, hi, max_range) and the geometry check's error (None when it covers the frontal 180°).
+_FastGeometry = tuple[
+    tuple[float, float, float, float, int],
+    SectorLayout,
+    np.float32,
+    np.float32,
+    np.float32,
+    str | None,
+]
 
 
 def _scan_frame(scan: Any) -> str | None:
@@ -92,6 +112,7 @@ class Controller:
         self._prev_command_s: float | None = None
         self._geometry: tuple[float, float, int] | None = None
         self._geometry_error: str | None = None
+        self._fast: _FastGeometry | None = None
         self._periods: list[float] = []
         self.rate_warning: str | None = None
         self._shutdown = False
@@ -128,6 +149,20 @@ class Controller:
         pose unknown with a fault (``odometry_invalid``, zero commands) until valid odometry
         arrives.
         """
+        if (
+            type(x) is float
+            and type(y) is float
+            and type(yaw) is float
+            and type(stamp_s) is float
+            and math.isfinite(x)
+            and math.isfinite(y)
+            and math.isfinite(yaw)
+            and math.isfinite(stamp_s)
+        ):
+            self.pose = (x, y, yaw)
+            self.odom_stamp_s = stamp_s
+            self.odom_error = None
+            return
         values = (x, y, yaw, stamp_s)
         checked = [finite_or_none(v) for v in values]
         for name, value, number in zip(("x", "y", "yaw", "stamp_s"), values, checked, strict=True):
@@ -162,6 +197,57 @@ class Controller:
 
     def _stop(self, fault: Fault, detail: str, stamp_s: float, **extra: Any) -> StepResult:
         return self._result(ControllerState.FAULT, fault, detail, stamp_s, **extra)
+
+    def _fast_sectors(self, scan: Any) -> tuple[Sectors, str | None] | None:
+        """Sectors of a scan in the common form (float fields, float32 ranges as a numpy
+        array or rclpy's ``array.array('f')``), with everything that depends only on the scan
+        geometry (beam -> sector index maps, reading limits, the geometry check) cached;
+        None for any other scan, which then takes :func:`compute_sectors`'s general path.
+        The result is the same (the same :func:`sectors_one_scan` it ends in)."""
+        try:
+            angle_min = scan.angle_min
+            increment = scan.angle_increment
+            range_min = scan.range_min
+            range_max = scan.range_max
+            ranges = scan.ranges
+        except AttributeError:
+            return None
+        if not (
+            type(angle_min) is float
+            and type(increment) is float
+            and type(range_min) is float
+            and type(range_max) is float
+        ):
+            return None
+        if type(ranges) is np.ndarray:
+            if ranges.dtype != np.float32 or ranges.ndim != 1:
+                return None
+            r = ranges
+        elif type(ranges) is array.array and ranges.typecode == "f":
+            r = np.frombuffer(ranges, dtype=np.float32)
+        else:
+            return None
+        key = (angle_min, increment, range_min, range_max, r.size)
+        cached = self._fast
+        if cached is None or cached[0] != key:
+            cached = self._prepare_fast(key)
+            if cached is None:
+                return None
+        _, layout, lo, hi, max_r, geometry_error = cached
+        return sectors_one_scan(r, layout, lo, hi, max_r), geometry_error
+
+    def _prepare_fast(self, key: tuple[float, float, float, float, int]) -> _FastGeometry | None:
+        angle_min, increment, range_min, range_max, n_beams = key
+        numbers = (angle_min, increment, range_min, range_max)
+        if not all(math.isfinite(v) for v in numbers) or increment == 0.0 or n_beams == 0:
+            return None  # the general path names the problem
+        layout = sector_layout(angle_min, increment, n_beams, self.spec.mount_yaw_rad)
+        if not layout.order.size:
+            return None
+        geometry_error = self._check_geometry(Scan(*numbers, ranges=()), n_beams)
+        lo, hi, max_r = reading_limits(range_min, range_max, self.spec.max_range_m)
+        self._fast = (key, layout, lo, hi, max_r, geometry_error)
+        return self._fast
 
     def _check_geometry(self, scan: Any, n_beams: int) -> str | None:
         geometry = (float(scan.angle_min), float(scan.angle_increment), n_beams)
@@ -221,11 +307,15 @@ class Controller:
                     f"scan frame_id is {frame!r}, expected {expected!r}",
                     stamp_s,
                 )
-        try:
-            sectors = compute_sectors(scan, self.spec)
-            geometry_error = self._check_geometry(scan, _n_beams(scan.ranges))
-        except MaplessRuntimeError as exc:
-            return self._stop(Fault.SCAN_INVALID, str(exc), stamp_s)
+        fast = self._fast_sectors(scan)
+        if fast is not None:
+            sectors, geometry_error = fast
+        else:
+            try:
+                sectors = compute_sectors(scan, self.spec)
+                geometry_error = self._check_geometry(scan, _n_beams(scan.ranges))
+            except MaplessRuntimeError as exc:
+                return self._stop(Fault.SCAN_INVALID, str(exc), stamp_s)
         pose, goal = self.pose, self.goal
         # The distance of goal_in_robot_frame (same np.hypot), without its array overhead.
         goal_distance = (
@@ -253,7 +343,11 @@ class Controller:
         obs = build_state(sectors.distances, pose, goal, self.prev_action, self.contract)
         t0 = time.perf_counter()
         try:
-            raw = np.asarray(self.policy.act(obs), dtype=np.float32).reshape(-1)
+            out = self.policy.act(obs)
+            if type(out) is np.ndarray and out.dtype == np.float32 and out.ndim == 1:
+                raw = out  # what OnnxPolicy returns: no conversion needed
+            else:
+                raw = np.asarray(out, dtype=np.float32).reshape(-1)
         except Exception as exc:  # any policy failure must stop the robot
             return self._stop(
                 Fault.POLICY_ERROR,
@@ -264,7 +358,8 @@ class Controller:
                 goal_distance_m=goal_distance,
             )
         inference_s = time.perf_counter() - t0
-        if raw.shape != (2,) or not (math.isfinite(raw[0]) and math.isfinite(raw[1])):
+        pair = raw.tolist() if raw.shape == (2,) else None  # float32 values, exact as floats
+        if pair is None or not (math.isfinite(pair[0]) and math.isfinite(pair[1])):
             return self._stop(
                 Fault.POLICY_ERROR,
                 f"policy returned {raw!r}; expected 2 finite numbers",
@@ -274,11 +369,12 @@ class Controller:
                 goal_distance_m=goal_distance,
                 inference_s=inference_s,
             )
-        action = raw.astype(np.float64)
         if self.config.accel_limit:
-            action = self._limit_acceleration(action, stamp_s)
-        command = actions_to_commands(action, self.robot)
-        self.prev_action = np.array(command.action, dtype=np.float64)
+            action = self._limit_acceleration(raw.astype(np.float64), stamp_s)
+            command = actions_to_commands(action, self.robot)
+        else:  # = actions_to_commands(raw.astype(np.float64)), without the array round trip
+            command = command_from_pair(pair[0], pair[1], self.robot)
+        self.prev_action = command.action  # a fresh (2,) float64 array, never written to
         self._prev_command_s = stamp_s
         return self._result(
             ControllerState.RUNNING,
