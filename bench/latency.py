@@ -81,6 +81,11 @@ TARGETS: dict[str, tuple[float, str, str]] = {
     "deadline_misses_50hz": (0.0, "", "deadline misses at 50 Hz (idle and prioritized load)"),
     "node_e2e_p99_ms": (5.0, "ms", "ROS 2 node end to end p99 (scan published → command)"),
     "rss_mb": (150.0, "MB", "peak RSS of a runtime-only process (numpy + onnxruntime)"),
+    "on_scan_ratio_p99": (
+        1.5,
+        "×",
+        "Controller.on_scan p99 / raw InferenceSession.run p99 (same model, one core, same run)",
+    ),
 }
 
 STAGES = ("full", "sectors", "state", "inference", "command")
@@ -418,7 +423,17 @@ def worker_main(spec: dict[str, Any]) -> int:
         "niceness": os.nice(0),
         "scheduler": scheduler,
     }
-    if spec["kind"] == "paced":
+    if spec["kind"] == "ratio":
+        from mapless.runtime.timing import ratio_to_raw_onnxruntime
+
+        result["ratio"] = ratio_to_raw_onnxruntime(
+            spec["model"],
+            scans,
+            iterations=int(spec.get("iterations", 2_000)),
+            repeats=int(spec.get("repeats", 7)),
+            warmup=int(spec.get("warmup", 300)),
+        )
+    elif spec["kind"] == "paced":
         result["paced"] = measure_paced(
             policy, scans, float(spec["rate_hz"]), float(spec["duration_s"])
         )
@@ -630,6 +645,23 @@ def _cpu_sets() -> tuple[list[int], list[int]]:
     return allowed[-1:], allowed[:2]
 
 
+def measure_ratio(
+    model: Path, cpus: Sequence[int], iterations: int, repeats: int, warmup: int
+) -> dict[str, Any]:
+    """The runtime's timing kernel (:mod:`mapless.runtime.timing`) in a pinned worker."""
+    spec = {
+        "kind": "ratio",
+        "model": str(model),
+        "iterations": iterations,
+        "repeats": repeats,
+        "warmup": warmup,
+        "cpus": list(cpus),
+    }
+    result = run_worker(spec)
+    result["loadavg_before"] = [round(x, 2) for x in os.getloadavg()]
+    return result
+
+
 def run_suite(
     model: Path,
     quick: bool = False,
@@ -680,6 +712,10 @@ def run_suite(
         report["conditions"][name] = result
 
     try:
+        say("latency: on_scan vs raw onnxruntime run, interleaved, one core")
+        report["ratio_to_raw_ort"] = measure_ratio(
+            model, one, min(iters, 3_000), 5 if quick else 9, min(warm, 500)
+        )
         condition("idle_1core", "idle, pinned to one core, 1 intra-op thread", cpus=one)
         if len(two) == 2:
             condition("idle_2core", "idle, pinned to two cores, 1 intra-op thread", cpus=two)
@@ -854,7 +890,9 @@ def verdict(report: dict[str, Any]) -> list[dict[str, Any]]:
     ]
     node = report.get("node_e2e", {})
     rss = report.get("rss", {})
+    ratio = report.get("ratio_to_raw_ort", {}).get("ratio", {})
     values: dict[str, float | None] = {
+        "on_scan_ratio_p99": float(ratio["ratio_p99"]) if "ratio_p99" in ratio else None,
         "full_p99_idle_us": full_p99("idle_1core"),
         "full_p99_load_us": max(loaded) if loaded else None,
         "deadline_misses_50hz": float(sum(misses)) if misses else None,
@@ -917,6 +955,17 @@ def format_report(report: dict[str, Any]) -> str:
             f"late p99 {q['wake_late_us']['p99']:.0f} µs, latency p99 "
             f"{q['latency_us']['p99']:.0f} µs, worst completion "
             f"{100 * q['worst_completion_fraction_of_period']:.2f}% of the period"
+        )
+    ratio = report.get("ratio_to_raw_ort", {}).get("ratio")
+    if ratio:
+        on, raw = ratio["on_scan_us"], ratio["raw_run_us"]
+        on_cpu, raw_cpu = ratio["on_scan_cpu_us"], ratio["raw_run_cpu_us"]
+        lines.append(
+            f"  on_scan / raw onnxruntime run (cpus {ratio['cpus']}, {ratio['repeats']}×"
+            f"{ratio['iterations']} interleaved, load {ratio['load_avg_1min']}): p99 "
+            f"{on['p99']:.1f} / {raw['p99']:.1f} µs = {ratio['ratio_p99']:.2f}×, p50 "
+            f"{on['p50']:.1f} / {raw['p50']:.1f} µs = {ratio['ratio_p50']:.2f}×; thread CPU "
+            f"p99 {on_cpu['p99']:.1f} / {raw_cpu['p99']:.1f} µs = {ratio['ratio_p99_cpu']:.2f}×"
         )
     torch_eager = report.get("torch_eager", {})
     if "ratio_p50" in torch_eager:
@@ -1089,6 +1138,7 @@ def quick_report(
     )
     c["description"] = "idle, pinned to one core, 1 intra-op thread"
     report["conditions"]["idle_1core"] = c
+    report["ratio_to_raw_ort"] = measure_ratio(model, one, 1_000, 5, 200)
     report["paced"]["paced_50hz"] = run_worker(
         {
             "kind": "paced",
@@ -1137,6 +1187,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "(default: policy.pt next to the model, if present)",
     )
     parser.add_argument("--no-torch", action="store_true", help="skip the PyTorch comparison")
+    parser.add_argument(
+        "--ratio-only",
+        action="store_true",
+        help="only on_scan vs raw InferenceSession.run on one core (the issue-13 ratio)",
+    )
+    parser.add_argument("--repeats", type=int, default=9, help="block pairs for --ratio-only")
     parser.add_argument("--no-load", action="store_true", help="skip the background-load runs")
     node = parser.add_mutually_exclusive_group()
     node.add_argument(
@@ -1177,6 +1233,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     png = Path(args.png) if args.png else out.with_name("latency_hist.png")
     started = time.perf_counter()
+    if args.ratio_only:
+        return _run_ratio_only(args, model, out, started)
     report = run_suite(
         model,
         quick=args.quick,
@@ -1201,6 +1259,29 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_ratio_only(args: argparse.Namespace, model: Path, out: Path, started: float) -> int:
+    one, _ = _cpu_sets()
+    report: dict[str, Any] = {
+        "schema": SCHEMA,
+        "date_utc": dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat(),
+        "quick": False,
+        "machine": machine_info(),
+        "model": {"path": str(model), "arch": model_arch(model), "synthetic": is_synthetic(model)},
+        "conditions": {},
+        "paced": {},
+        "ratio_to_raw_ort": measure_ratio(
+            model, one, args.iterations or 3_000, args.repeats, args.warmup or 500
+        ),
+    }
+    report["verdict"] = [r for r in verdict(report) if r["target"] == "on_scan_ratio_p99"]
+    report["command"] = "mapless " + " ".join(sys.argv[1:]) if sys.argv else ""
+    report["wall_s"] = round(time.perf_counter() - started, 1)
+    write_json(report, out)
+    print(format_report(report))
+    print(f"wrote {out}")
+    return 0
+
+
 __all__ = [
     "SCHEMA",
     "STAGES",
@@ -1214,6 +1295,7 @@ __all__ = [
     "make_scans",
     "measure_paced",
     "measure_pipeline",
+    "measure_ratio",
     "quick_report",
     "run",
     "run_suite",
