@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint layers typecheck unit train lock assets wheel clean
+.PHONY: demo test lint layers typecheck unit train lock assets wheel clean fuzz
 
 $(STAMP): requirements.lock pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info[:2] == (3, 11), f"mapless needs Python 3.11, found {sys.version.split()[0]}: set PYTHON=/path/to/python3.11"'
@@ -52,6 +52,12 @@ assets:
 # A wheel with version and commit recorded at build time (tools/build_hooks.py), in dist/.
 wheel: $(STAMP)
 	$(BIN)/python -m pip wheel --quiet --no-deps --no-build-isolation --wheel-dir dist .
+
+# The controller's safety properties on 10^6 mutated real scans (docs/reliability.md); not in
+# `make test`. Prints the counts and exits non-zero on any violation.
+FUZZ_CASES ?= 1000000
+fuzz: $(STAMP)
+	nice -n 10 $(BIN)/python tests/fuzz_controller.py --cases $(FUZZ_CASES)
 
 lock: $(STAMP)
 	$(BIN)/python .ci/lock.py

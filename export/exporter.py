@@ -216,7 +216,7 @@ def export_module(
     )
     check_model(model, str(target))
     with atomic_write(target) as fh:
-        fh.write(model.SerializeToString())
+        fh.write(md.stamp_integrity(model))
         fh.flush()  # verify_file reads the temporary file back by name
         try:
             parity = verify_file(Path(fh.name), module, contract, **verify)
@@ -227,7 +227,7 @@ def export_module(
                 f"{target}: not written, parity check failed: " + "; ".join(parity.failures())
             )
         md.set_metadata(model, {op.KEY_PARITY: md.canonical_json(parity.to_dict())})
-        data = model.SerializeToString()
+        data = md.stamp_integrity(model)  # last: covers the parity entry too
         fh.seek(0)
         fh.truncate()
         fh.write(data)
