@@ -18,6 +18,8 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from mapless.sim.kernels import cast_rays_compiled, use_numba
+
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 
@@ -111,10 +113,29 @@ def cast_rays_padded(
         (N, n_beams) float32 distances, +inf where nothing is hit. Interval bookkeeping is
         float64; the per-(beam, surface) arithmetic is float32 (≈1e-6 m at 3.5 m).
 
-    Two implementations with bit-identical results: one with few numpy calls for a few worlds
-    (a single env is dominated by per-call overhead) and one that compacts the arrays first
-    for many worlds (dominated by array work).
+    With numba (the ``sim`` extra) this is the compiled kernel of :mod:`mapless.sim.kernels`
+    for any number of worlds. Without it, :func:`cast_rays_numpy`: two numpy implementations
+    with bit-identical results, one with few numpy calls for a few worlds (a single env is
+    dominated by per-call overhead) and one that compacts the arrays first for many worlds.
     """
+    if use_numba():
+        ck, sk = _beam_cos_sin(n_beams, angle_increment)
+        return cast_rays_compiled(
+            origins, base_angles, n_beams, angle_increment, segments, circles, ck, sk
+        )
+    return cast_rays_numpy(origins, base_angles, n_beams, angle_increment, segments, circles)
+
+
+def cast_rays_numpy(
+    origins: F64,
+    base_angles: F64,
+    n_beams: int,
+    angle_increment: float,
+    segments: F64,
+    circles: F64,
+) -> npt.NDArray[np.float32]:
+    """:func:`cast_rays_padded` in numpy (without numba): the same algorithm, results equal
+    to the compiled kernel's up to float32 round-off."""
     if origins.shape[0] <= FEW_WORLDS:
         return _cast_rays_padded_few(
             origins, base_angles, n_beams, angle_increment, segments, circles

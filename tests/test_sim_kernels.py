@@ -1,0 +1,115 @@
+"""The compiled (numba) raycast kernel: equal to the numpy caster, cached on disk."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mapless.sim import kernels
+from mapless.sim.raycast import _beam_cos_sin, cast_rays_numpy, cast_rays_padded
+
+pytest.importorskip("numba", reason="numba (the sim extra) is not installed")
+
+
+def _scenes(n_worlds: int, seed: int) -> tuple[np.ndarray, ...]:
+    """Random sensor poses in procedural layouts, with padding slots and a moving circle."""
+    from mapless.sim.scenarios import procedural_layout
+    from mapless.sim.world import FAR
+
+    rng = np.random.default_rng(seed)
+    layouts = [procedural_layout(int(s)) for s in rng.integers(0, 50, n_worlds)]
+    n_seg = max(lay.edges.shape[0] for lay in layouts) + 2
+    n_circ = max(lay.circles.shape[0] for lay in layouts) + 2
+    segs = np.full((n_worlds, n_seg, 4), FAR)
+    circs = np.full((n_worlds, n_circ, 3), FAR)
+    circs[..., 2] = 0.0
+    origins = np.empty((n_worlds, 2))
+    for i, lay in enumerate(layouts):
+        segs[i, : lay.edges.shape[0]] = lay.edges
+        circs[i, : lay.circles.shape[0]] = lay.circles
+        centers = lay.cell_centers().reshape(-1, 2)[lay.clear(0.15).reshape(-1)]
+        origins[i] = centers[rng.integers(centers.shape[0])]
+        circs[i, -1] = (*(origins[i] + rng.uniform(-1, 1, 2)), 0.12)  # a moving obstacle
+    base = rng.uniform(-math.pi, math.pi, n_worlds)
+    return origins, base, segs, circs
+
+
+@pytest.mark.parametrize(("n_worlds", "n_beams"), [(1, 360), (2, 181), (9, 360)])
+def test_kernel_equals_the_numpy_caster(n_worlds: int, n_beams: int) -> None:
+    inc = 2 * math.pi / 360
+    ck, sk = _beam_cos_sin(n_beams, inc)
+    for seed in range(8):
+        origins, base, segs, circs = _scenes(n_worlds, seed)
+        want = cast_rays_numpy(origins, base, n_beams, inc, segs, circs)
+        got = kernels.cast_rays_compiled(origins, base, n_beams, inc, segs, circs, ck, sk)
+        assert got.dtype == np.float32 and got.shape == (n_worlds, n_beams)
+        hit = np.isfinite(want)
+        assert np.array_equal(hit, np.isfinite(got))
+        assert hit.mean() > 0.5  # the scenes are enclosed rooms: most beams hit something
+        np.testing.assert_allclose(got[hit], want[hit], rtol=0, atol=2e-6)
+
+
+def test_one_world_and_many_worlds_give_the_same_rows() -> None:
+    origins, base, segs, circs = _scenes(6, 99)
+    inc = 2 * math.pi / 360
+    many = cast_rays_padded(origins, base, 360, inc, segs, circs)
+    for i in range(6):
+        sl = slice(i, i + 1)
+        one = cast_rays_padded(origins[sl], base[sl], 360, inc, segs[sl], circs[sl])
+        assert np.array_equal(one[0], many[i])
+
+
+def test_environment_variable_selects_the_numpy_caster(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert kernels.use_numba()
+    monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+    assert not kernels.use_numba()
+
+
+_PROBE = """
+import json, math, time
+import numpy as np
+from mapless.sim import kernels
+from mapless.sim.raycast import _beam_cos_sin
+ck, sk = _beam_cos_sin(360, 2 * math.pi / 360)
+segs = np.array([[[1.0, 1.0, 1.0, -1.0]]])  # free side towards the sensor
+circs = np.array([[[0.0, 2.0, 0.5]]])
+t0 = time.perf_counter()
+out = kernels.cast_rays_compiled(
+    np.zeros((1, 2)), np.zeros(1), 360, 2 * math.pi / 360, segs, circs, ck, sk
+)
+first_call_s = time.perf_counter() - t0
+stats = kernels.cast_kernel().stats
+print(json.dumps({
+    "hits": sum(stats.cache_hits.values()),
+    "misses": sum(stats.cache_misses.values()),
+    "first_call_s": first_call_s,
+    "range0": float(out[0, 0]),
+    "range90": float(out[0, 90]),
+}))
+"""
+
+
+def test_second_process_loads_the_kernel_from_the_cache(tmp_path: Path) -> None:
+    """NUMBA_CACHE_DIR (what an installed, read-only package falls back to) gets the compiled
+    kernel in the first process; a second process loads it without compiling."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    env.pop(kernels.KERNEL_ENV, None)
+    runs = []
+    for _ in range(2):
+        proc = subprocess.run(
+            [sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, timeout=120
+        )
+        assert proc.returncode == 0, proc.stderr
+        runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    first, second = runs
+    assert first["misses"] >= 1 and first["hits"] == 0  # compiled, then written to the cache
+    assert second["hits"] >= 1 and second["misses"] == 0  # loaded, not compiled
+    assert any((tmp_path / "numba-cache").rglob("*.nbi"))
+    assert first["range0"] == pytest.approx(1.0) and second["range90"] == pytest.approx(1.5)
