@@ -428,7 +428,14 @@ class BatchSim:
             dts = dt / k_sub
             t = (np.arange(k_sub + 1, dtype=np.float64)[:, None] * dts[None, :])[..., None]
         motion = self.motion
-        if motion.scalar_path:
+        if motion.kernel_path:
+            wheel_end, v, w, poses = motion.substeps_compiled(
+                self.wheels, self.pose, radps, dt, dts, k_sub
+            )
+            odoms = poses
+            speeds = None
+            v_true, w_true = v, w
+        elif motion.scalar_path:
             wheel_end, v, w, poses = motion.substeps_one(
                 self.wheels, self.pose, radps, dt, dts, k_sub
             )

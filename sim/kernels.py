@@ -1,4 +1,5 @@
-"""Compiled kernels (numba) for the simulator's per-step hot spots: the LiDAR raycast.
+"""Compiled kernels (numba) for the simulator's per-step hot spots: the LiDAR scan (sensor
+pose, raycast, range limit) and the motion model (motor model and substep arcs).
 
 The kernel runs the same interval algorithm as the numpy caster in
 :mod:`mapless.sim.raycast` (each front-facing segment and each circle is projected to the
@@ -39,28 +40,43 @@ TWO_PI = 2.0 * math.pi
 KERNEL_ENV = "MAPLESS_SIM_KERNEL"
 
 
-def _cast_padded(
-    origins: F64,
-    base_angles: F64,
+def _scan_padded(
+    pose: F64,
+    mount_x: float,
+    mount_y: float,
+    yaw_offset: float,
+    mount_error: F64,
     angle_increment: float,
     segments: F64,
     circles: F64,
     ck: F32,
     sk: F32,
+    range_max: float,
     out: F32,
 ) -> None:
-    """Fill ``out`` (N, B), preset to +inf, with the first hit along every beam."""
-    n = origins.shape[0]
+    """Fill ``out`` (N, B), preset to +inf, with the first hit along every beam.
+
+    The sensor of world i sits at (mount_x, mount_y) in the frame of ``pose[i]`` (x, y, yaw);
+    beam 0 points at yaw + yaw_offset + mount_error[i] (+ k · angle_increment for beam k).
+    Ranges above ``range_max`` read +inf (pass +inf to keep them).
+    """
+    n = pose.shape[0]
     n_beams = out.shape[1]
     n_seg = segments.shape[1]
     n_circ = circles.shape[1]
     inc = angle_increment
     zero32 = np.float32(0.0)
+    limit32 = np.float32(range_max)
     for i in range(n):
-        ox = origins[i, 0]
-        oy = origins[i, 1]
-        cb = math.cos(base_angles[i])
-        sb = math.sin(base_angles[i])
+        yaw = pose[i, 2]
+        c = math.cos(yaw)
+        sn = math.sin(yaw)
+        # as the numpy sensor code: x + c·mx − sn·my, y + sn·mx + c·my, in this order
+        ox = (pose[i, 0] + c * mount_x) - sn * mount_y
+        oy = (pose[i, 1] + sn * mount_x) + c * mount_y
+        base = (yaw + yaw_offset) + mount_error[i]
+        cb = math.cos(base)
+        sb = math.sin(base)
         row = out[i]
         for j in range(n_seg):
             ax0 = segments[i, j, 0] - ox
@@ -120,9 +136,85 @@ def _cast_padded(
                     t = max(t, zero32)  # >= 0 outside the circle; round-off gives -1e-6
                     if t < row[k]:
                         row[k] = t
+        for k in range(n_beams):
+            if row[k] > limit32:
+                row[k] = np.inf
 
 
-_compiled: Callable[..., None] | None = None
+def _motion_arcs(
+    wheels: F64,
+    pose: F64,
+    radps: F64,
+    radius: F64,
+    max_wheel: F64,
+    accel: F64,
+    sep: F64,
+    dt: F64,
+    dts: F64,
+    wheel_end: F64,
+    v: F64,
+    w: F64,
+    poses: F64,
+) -> None:
+    """The motor model and the substep arcs of :class:`~mapless.sim.motion.Motion` for N envs
+    whose odometry is the true motion (no wheel noise, slip or scaling).
+
+    Each wheel approaches its target rim speed at the acceleration limit, then holds it; its
+    exact mean over each substep drives that substep's arc. Fills ``wheel_end`` (N, 2),
+    ``v``, ``w`` (K, N) and ``poses`` (K + 1, N, 3).
+    """
+    n = pose.shape[0]
+    k = v.shape[0]
+    rims = np.empty((k, 2))
+    for i in range(n):
+        h = dts[i]
+        a = accel[i]
+        limit = max_wheel[i]
+        budget = a * dt[i]
+        for j in range(2):
+            w0 = wheels[i, j]
+            target = min(max(radps[i, j] * radius[i], -limit), limit)
+            delta = target - w0
+            t_sat = abs(delta) / a
+            sign = 1.0 if delta > 0.0 else -1.0 if delta < 0.0 else 0.0
+            before = 0.0
+            for s in range(k + 1):
+                ti = float(s) * h
+                if ti < t_sat:
+                    area = w0 * ti + sign * a * ti * ti / 2.0
+                else:
+                    area = w0 * ti + delta * (ti - t_sat / 2.0)
+                if s > 0:
+                    rims[s - 1, j] = (area - before) / h
+                before = area
+            wheel_end[i, j] = w0 + min(max(delta, -budget), budget)
+        x = pose[i, 0]
+        y = pose[i, 1]
+        yaw = pose[i, 2]
+        poses[0, i, 0] = x
+        poses[0, i, 1] = y
+        poses[0, i, 2] = yaw
+        turned = 0.0
+        sx = 0.0
+        sy = 0.0
+        for s in range(k):
+            vs = 0.5 * (rims[s, 0] + rims[s, 1])
+            ws = (rims[s, 1] - rims[s, 0]) / sep[i]
+            v[s, i] = vs
+            w[s, i] = ws
+            d = ws * h
+            half = 0.5 * d
+            mid = (yaw + turned) + half
+            chord = vs * h * (math.sin(half) / half if half != 0.0 else 1.0)
+            sx += math.cos(mid) * chord
+            sy += math.sin(mid) * chord
+            turned += d
+            poses[s + 1, i, 0] = x + sx
+            poses[s + 1, i, 1] = y + sy
+            poses[s + 1, i, 2] = ((yaw + turned) + math.pi) % (2 * math.pi) - math.pi
+
+
+_compiled: dict[str, Callable[..., None]] = {}
 _missing_reported = False
 
 
@@ -152,15 +244,74 @@ def use_numba() -> bool:
     return False
 
 
-def cast_kernel() -> Any:
-    """The numba dispatcher of the raycast kernel (compiled, or loaded from the cache, on
-    its first call)."""
-    global _compiled
-    if _compiled is None:
+def _dispatcher(func: Callable[..., None]) -> Any:
+    """The numba dispatcher of a kernel (compiled, or loaded from the cache, on its first
+    call)."""
+    name = func.__name__
+    if name not in _compiled:
         import numba
 
-        _compiled = numba.njit(cache=True, nogil=True, error_model="numpy")(_cast_padded)
-    return _compiled
+        _compiled[name] = numba.njit(cache=True, nogil=True, error_model="numpy")(func)
+    return _compiled[name]
+
+
+def cast_kernel() -> Any:
+    """The numba dispatcher of the raycast kernel."""
+    return _dispatcher(_scan_padded)
+
+
+def motion_kernel() -> Any:
+    """The numba dispatcher of the motion kernel."""
+    return _dispatcher(_motion_arcs)
+
+
+def scan_compiled(
+    pose: F64,
+    mount_x: float,
+    mount_y: float,
+    yaw_offset: float,
+    mount_error: F64,
+    n_beams: int,
+    angle_increment: float,
+    segments: F64,
+    circles: F64,
+    ck: F32,
+    sk: F32,
+    range_max: float,
+) -> F32:
+    """LiDAR ranges (N, n_beams) float32 from robot poses (N, 3) through the compiled kernel
+    (sensor pose from the mount, ranges above ``range_max`` +inf)."""
+    out = np.full((pose.shape[0], n_beams), np.inf, dtype=np.float32)
+    cast_kernel()(
+        pose, mount_x, mount_y, yaw_offset, mount_error, angle_increment,
+        segments, circles, ck, sk, range_max, out,
+    )  # fmt: skip
+    return out
+
+
+def motion_compiled(
+    wheels: F64,
+    pose: F64,
+    radps: F64,
+    radius: F64,
+    max_wheel: F64,
+    accel: F64,
+    sep: F64,
+    dt: F64,
+    dts: F64,
+    k: int,
+) -> tuple[F64, F64, F64, F64]:
+    """:func:`_motion_arcs` through the compiled kernel: (wheels at the end (N, 2), v (K, N),
+    w (K, N), poses (K + 1, N, 3))."""
+    n = pose.shape[0]
+    wheel_end = np.empty((n, 2))
+    v = np.empty((k, n))
+    w = np.empty((k, n))
+    poses = np.empty((k + 1, n, 3))
+    motion_kernel()(
+        wheels, pose, radps, radius, max_wheel, accel, sep, dt, dts, wheel_end, v, w, poses
+    )
+    return wheel_end, v, w, poses
 
 
 def cast_rays_compiled(
@@ -173,16 +324,15 @@ def cast_rays_compiled(
     ck: F32,
     sk: F32,
 ) -> F32:
-    """:func:`~mapless.sim.raycast.cast_rays_padded` through the compiled kernel."""
-    out = np.full((origins.shape[0], n_beams), np.inf, dtype=np.float32)
-    cast_kernel()(
-        np.ascontiguousarray(origins, dtype=np.float64),
-        np.ascontiguousarray(base_angles, dtype=np.float64),
-        float(angle_increment),
+    """:func:`~mapless.sim.raycast.cast_rays_padded` through the compiled kernel: sensors at
+    ``origins`` (no mount offset), beam 0 at ``base_angles``, no range limit."""
+    n = origins.shape[0]
+    pose = np.empty((n, 3))
+    pose[:, :2] = origins
+    pose[:, 2] = base_angles
+    return scan_compiled(
+        pose, 0.0, 0.0, 0.0, np.zeros(n), n_beams, angle_increment,
         np.ascontiguousarray(segments, dtype=np.float64),
         np.ascontiguousarray(circles, dtype=np.float64),
-        ck,
-        sk,
-        out,
-    )
-    return out
+        ck, sk, math.inf,
+    )  # fmt: skip

@@ -6,9 +6,11 @@ arc (exact unicycle integration), so distances are exact for straight motion. Wi
 scaled robot the odometry (what the encoders report with the nominal wheel radius and
 separation) is integrated alongside the true motion.
 
-:class:`Motion` holds the per-env true robot parameters; :meth:`Motion.substeps` is the
-array path for N envs, :meth:`Motion.substeps_one` the same operations in Python floats for
-one env without wheel noise, slip or scaling (bit-identical, far less numpy overhead).
+:class:`Motion` holds the per-env true robot parameters. Without wheel noise, slip or
+scaling, :meth:`Motion.substeps_compiled` runs the numba kernel of :mod:`mapless.sim.kernels`
+for any number of envs. Otherwise (or without numba) :meth:`Motion.substeps` is the array
+path for N envs and :meth:`Motion.substeps_one` the same operations in Python floats for one
+env without wheel noise, slip or scaling (bit-identical, far less numpy overhead).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mapless.runtime.profiles import RobotProfile
+from mapless.sim.kernels import motion_compiled, use_numba
 from mapless.sim.world import circumscribed_radius
 
 F64 = npt.NDArray[np.float64]
@@ -88,11 +91,31 @@ class Motion:
         self.true_max_wheel = np.full(n, robot.max_wheel_speed_mps)
         self.true_accel = np.full(n, robot.max_wheel_accel_mps2)
         self.body_radius = np.full(n, circumscribed_radius(robot))
+        #: no wheel noise, slip or scaling, and numba: every batch size runs the kernel
+        self.kernel_path = odom_is_truth and not wheel_noise and use_numba()
 
     @property
     def scalar_path(self) -> bool:
         """Whether :meth:`substeps_one` applies (one env, no noise, slip or scaling)."""
         return self.n == 1 and self.odom_is_truth and not self.wheel_noise
+
+    def substeps_compiled(
+        self, wheels: F64, pose: F64, radps: F64, dt: F64, dts: F64, k: int
+    ) -> tuple[F64, F64, F64, F64]:
+        """The motor model and arcs through the compiled kernel (:attr:`kernel_path`):
+        (wheels at the end (N, 2), v (K, N), w (K, N), poses (K + 1, N, 3))."""
+        return motion_compiled(
+            np.ascontiguousarray(wheels),
+            np.ascontiguousarray(pose),
+            np.ascontiguousarray(radps, dtype=np.float64),
+            self.true_radius,
+            self.true_max_wheel,
+            self.true_accel,
+            self.true_sep,
+            np.ascontiguousarray(dt),
+            np.ascontiguousarray(dts),
+            k,
+        )
 
     def set_robot(self, i: int, robot: RobotProfile, radius: float) -> None:
         """Env i's true (possibly scaled) robot for its new episode."""

@@ -10,6 +10,8 @@ pass through an optional latency queue; the contract's ``compute_sectors_batch``
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 
@@ -22,9 +24,10 @@ from mapless.runtime.contract import (
     sector_layout,
     sectors_from_ranges,
 )
+from mapless.sim.kernels import scan_compiled, use_numba
 from mapless.sim.noise import StepNoise
 from mapless.sim.randomization import Randomization
-from mapless.sim.raycast import cast_rays_padded
+from mapless.sim.raycast import _beam_cos_sin, cast_rays_padded
 from mapless.sim.sensors import SensorConfig
 
 F32 = npt.NDArray[np.float32]
@@ -82,12 +85,32 @@ class Sensing:
             int(s.n_beams),
             float(spec.mount_yaw_rad),
         )
+        #: numba: sensor pose, raycast and range limit in one compiled kernel
+        self.compiled = use_numba()
+        self._cos_sin = _beam_cos_sin(s.n_beams, s.angle_increment_rad)
 
     def scan(self, pose: F64, segs: F64, circs: F64, envs: I64) -> F32:
         """Simulated LaserScan ranges (after sensor randomization) of the listed envs, from
         their poses (M, 3) and padded geometry (M, S, 4), (M, C, 3)."""
         s = self.sensor
         full = envs.size == self.n
+        if self.compiled:
+            ck, sk = self._cos_sin
+            ranges = scan_compiled(
+                np.ascontiguousarray(pose),
+                float(s.mount_x_m),
+                float(s.mount_y_m),
+                float(s.mount_yaw_rad + s.angle_min_rad),
+                self.mount_error if full else self.mount_error[envs],
+                s.n_beams,
+                float(s.angle_increment_rad),
+                segs,
+                circs,
+                ck,
+                sk,
+                math.inf if self.randomized else float(s.range_max_m),
+            )
+            return self.sensor_model(ranges, envs) if self.randomized else ranges
         yaw = pose[:, 2]
         c, sn = np.cos(yaw), np.sin(yaw)
         # x + c·mx − sn·my, y + sn·mx + c·my, evaluated in this order (as one expression)

@@ -113,3 +113,34 @@ def test_second_process_loads_the_kernel_from_the_cache(tmp_path: Path) -> None:
     assert second["hits"] >= 1 and second["misses"] == 0  # loaded, not compiled
     assert any((tmp_path / "numba-cache").rglob("*.nbi"))
     assert first["range0"] == pytest.approx(1.0) and second["range90"] == pytest.approx(1.5)
+
+
+def test_motion_kernel_equals_the_numpy_motion_model() -> None:
+    """The compiled motor model and arcs equal the array path (with per-env step jitter,
+    wheels accelerating, saturating and reversing)."""
+    from mapless.runtime.profiles import load_profile
+    from mapless.sim.motion import Motion
+
+    robot = load_profile("turtlebot3_burger")
+    n, k = 64, 4
+    motion = Motion(robot, n, odom_is_truth=True, wheel_noise=False)
+    assert motion.kernel_path
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        wheels = rng.uniform(-0.22, 0.22, (n, 2))
+        wheels[:8] = 0.0
+        pose = np.column_stack([rng.uniform(-3, 3, (n, 2)), rng.uniform(-math.pi, math.pi, n)])
+        radps = rng.uniform(-8.0, 8.0, (n, 2))
+        radps[8:16] = radps[8:16, ::-1]  # turning in place
+        dt = 0.2 * (1.0 + rng.uniform(-0.1, 0.1, n))
+        dts = dt / k
+        t = (np.arange(k + 1, dtype=np.float64)[:, None] * dts[None, :])[..., None]
+        end_k, v_k, w_k, poses_k = motion.substeps_compiled(wheels, pose, radps, dt, dts, k)
+        end, poses, _odoms, _speeds, v, w, _vt, _wt = motion.substeps(
+            wheels, pose, pose, radps, dt, dts, t, np.ones((n, 2)), np.zeros((n, 2))
+        )
+        np.testing.assert_allclose(end_k, end, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(v_k, v, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(w_k, w, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(poses_k, poses, rtol=0, atol=1e-12)
+        assert np.abs(poses_k[-1, :, :2] - pose[:, :2]).max() > 0.01  # the robots moved
