@@ -214,6 +214,43 @@ def _motion_arcs(
             poses[s + 1, i, 2] = ((yaw + turned) + math.pi) % (2 * math.pi) - math.pi
 
 
+def _wavefront_sweeps(
+    dist: F64, ok: npt.NDArray[np.bool_], max_cost: float, sweeps: int, tr: int, tc: int
+) -> None:
+    """The Jacobi relaxation of :func:`~mapless.sim.sampling.wavefront` in place on the
+    padded (H + 2, W + 2) ``dist`` (start cell 0, else +inf): every sweep takes each clear
+    cell's minimum over itself and its 8 neighbours' previous lengths plus 1 or √2, exactly
+    as the numpy version does (same candidates, same additions, so the same lengths). Stops
+    when nothing changes, or once the target (tr, tc; -1: none) has a finite length."""
+    h = dist.shape[0] - 2
+    w = dist.shape[1] - 2
+    diag = math.sqrt(2.0)
+    best = np.empty((h, w))
+    for _ in range(sweeps):
+        changed = False
+        for r in range(h):
+            for c in range(w):
+                cur = dist[r + 1, c + 1]
+                b = cur
+                for dy in range(-1, 2):
+                    for dx in range(-1, 2):
+                        if dy == 0 and dx == 0:
+                            continue
+                        cand = dist[r + 1 + dy, c + 1 + dx] + (diag if dx != 0 and dy != 0 else 1.0)
+                        if cand < b:
+                            b = cand
+                if not ok[r + 1, c + 1] or b > max_cost:
+                    b = np.inf
+                best[r, c] = b
+                if b != cur:
+                    changed = True
+        if not changed:
+            return
+        dist[1 : h + 1, 1 : w + 1] = best
+        if tr >= 0 and best[tr, tc] < np.inf:
+            return
+
+
 _compiled: dict[str, Callable[..., None]] = {}
 _missing_reported = False
 
@@ -263,6 +300,11 @@ def cast_kernel() -> Any:
 def motion_kernel() -> Any:
     """The numba dispatcher of the motion kernel."""
     return _dispatcher(_motion_arcs)
+
+
+def wavefront_kernel() -> Any:
+    """The numba dispatcher of the wavefront kernel."""
+    return _dispatcher(_wavefront_sweeps)
 
 
 def scan_compiled(

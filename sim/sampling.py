@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mapless.sim.errors import SimError
+from mapless.sim.kernels import use_numba, wavefront_kernel
 from mapless.sim.layout import Layout
 
 F64 = npt.NDArray[np.float64]
@@ -109,8 +110,13 @@ def wavefront(
     steps = [
         (dy, dx, SQRT2 if dx and dy else 1.0) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dx or dy
     ]
+    sweeps = int(max_cost) + 2
+    if use_numba():
+        tr, tc = target if target is not None else (-1, -1)
+        wavefront_kernel()(dist, ok, float(max_cost), sweeps, int(tr), int(tc))
+        return dist[1:-1, 1:-1]
     blocked = ~ok[inner]
-    for _ in range(int(max_cost) + 2):
+    for _ in range(sweeps):
         cur = dist[inner]
         best = cur.copy()
         for dy, dx, wgt in steps:

@@ -144,3 +144,25 @@ def test_motion_kernel_equals_the_numpy_motion_model() -> None:
         np.testing.assert_allclose(w_k, w, rtol=0, atol=1e-12)
         np.testing.assert_allclose(poses_k, poses, rtol=0, atol=1e-12)
         assert np.abs(poses_k[-1, :, :2] - pose[:, :2]).max() > 0.01  # the robots moved
+
+
+def test_wavefront_kernel_gives_the_numpy_path_lengths(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Same candidates, same additions: the compiled wavefront's lengths equal numpy's
+    exactly, with and without a target and a cost cap."""
+    from mapless.sim import sampling
+    from mapless.sim.scenarios import paper_layout, procedural_layout
+
+    rng = np.random.default_rng(0)
+    for layout in (paper_layout(), procedural_layout(3), procedural_layout(11)):
+        clear = sampling.coarsen(layout.clear(0.2), 2)
+        cells = np.argwhere(clear)
+        for _ in range(3):
+            start = tuple(int(v) for v in cells[rng.integers(len(cells))])
+            goal = tuple(int(v) for v in cells[rng.integers(len(cells))])
+            for target, cap in ((None, 500.0), (goal, 500.0), (None, 12.0)):
+                monkeypatch.setenv(kernels.KERNEL_ENV, "numpy")
+                want = sampling.wavefront(clear, start, cap, target)  # type: ignore[arg-type]
+                monkeypatch.setenv(kernels.KERNEL_ENV, "numba")
+                got = sampling.wavefront(clear, start, cap, target)  # type: ignore[arg-type]
+                assert np.array_equal(got, want)
+                assert np.isfinite(want).sum() > 1
