@@ -82,11 +82,11 @@ class Collisions:
             clear = clearance_many(xy[None], segs, circs)[0]
             self.anchor_xy[:] = xy
             self.anchor_clear[:] = clear
-            return (clear <= reach).nonzero()[0]
+            return np.asarray((clear <= reach).nonzero()[0], dtype=np.int64)
         clear = clearance_many(xy[None, check], segs[check], circs[check])[0]
         self.anchor_xy[check] = xy[check]
         self.anchor_clear[check] = clear
-        return check[clear <= reach[check]]
+        return np.asarray(check[clear <= reach[check]], dtype=np.int64)
 
     def resolve(
         self,

@@ -415,10 +415,10 @@ class BatchSim:
                 1.0
                 + self.rand.control_jitter * (2.0 * self.noise["jitter"].take(all_envs)[:, 0] - 1.0)
             )
-        noise_f = self._ones2
+        noise_f: npt.NDArray[np.floating[Any]] = self._ones2
         if "wheel_noise" in self.noise:
             noise_f = 1.0 + self.rand.wheel_noise_std * self.noise["wheel_noise"].take(all_envs)
-        slip = self._zeros2
+        slip: npt.NDArray[np.floating[Any]] = self._zeros2
         if "slip" in self.noise:
             slip = self.rand.slip_max * self.noise["slip"].take(all_envs)
         k_sub = self.config.substeps

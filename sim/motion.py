@@ -16,6 +16,7 @@ env without wheel noise, slip or scaling (bit-identical, far less numpy overhead
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -134,8 +135,8 @@ class Motion:
         dt: F64,
         dts: F64,
         t: F64,
-        noise_f: F64,
-        slip: F64,
+        noise_f: npt.NDArray[np.floating[Any]],
+        slip: npt.NDArray[np.floating[Any]],
     ) -> tuple[F64, F64, F64, F64 | None, F64, F64, F64, F64]:
         """Motor model and arcs for all envs.
 

@@ -142,7 +142,7 @@ class WorldGeometry:
         else:
             body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
             if robot.footprint:
-                shape = pymunk.Poly(body, [tuple(p) for p in robot.footprint])
+                shape = pymunk.Poly(body, [(float(x), float(y)) for x, y in robot.footprint])
             else:
                 shape = pymunk.Circle(body, robot.footprint_radius_m)
         world = World(
