@@ -15,6 +15,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from mapless.sim.kernels import broad_phase_kernel, use_numba
 from mapless.sim.motion import arc
 from mapless.sim.world import World
 
@@ -55,6 +56,9 @@ class Collisions:
         # clearance at the pose where it was last computed (the anchor), per env
         self.anchor_xy = np.zeros((n_envs, 2))
         self.anchor_clear = np.full(n_envs, -math.inf)
+        #: numba: sweep, broad phase and per-substep clearance in one compiled kernel
+        self.compiled = use_numba()
+        self._no_margin = np.zeros(n_envs)
 
     def forget(self, i: int) -> None:
         """Env i's geometry changed: its clearance bound no longer holds."""
@@ -99,7 +103,9 @@ class Collisions:
         w: F64,
         dt: F64,
         dts: F64,
-        reach: F64,
+        v_true: F64,
+        w_true: F64,
+        extra_sweep: F64 | None,
         body_radius: F64,
         margin_speed: float,
         segs: F64,
@@ -112,22 +118,38 @@ class Collisions:
 
         ``pose`` is the pose at the start of the step, ``poses``/``odoms`` (K + 1, N, 3) the
         substep poses, ``speeds`` (K, 4, N) the true and odometry v, w per substep (built
-        from ``v``, ``w`` when None), ``reach`` what the footprint can sweep (N,).
+        from ``v``, ``w`` when None), ``v_true``, ``w_true`` (K, N) the true motion; the
+        footprint can sweep Σ (|v| + |w|·r)·dt plus ``extra_sweep`` (moving obstacles).
         ``circs_broad`` are the circles at the start of the step (moving obstacles),
         ``circs`` at its end; ``margin_speed`` is the moving obstacles' speed.
         """
         n = self.n
         k_sub = poses.shape[0] - 1
-        near = self.broad_phase(pose, segs, circs_broad, reach)
+        may_touch = np.zeros((k_sub + 1, n), dtype=bool)
+        if self.compiled:
+            near_mask = np.empty(n, dtype=bool)
+            broad_phase_kernel()(
+                np.ascontiguousarray(pose), np.ascontiguousarray(poses),
+                np.ascontiguousarray(v_true), np.ascontiguousarray(w_true),
+                np.ascontiguousarray(dts), body_radius,
+                np.zeros(n) if extra_sweep is None else np.ascontiguousarray(extra_sweep),
+                segs, circs_broad, circs, not self.moving, self.anchor_xy, self.anchor_clear,
+                margin_speed * dt if self.moving else self._no_margin, near_mask, may_touch,
+            )  # fmt: skip
+            near = near_mask.nonzero()[0]
+        else:
+            sweep = ((np.abs(v_true) + np.abs(w_true) * body_radius) * dts).sum(axis=0)
+            if extra_sweep is not None:
+                sweep += extra_sweep
+            near = self.broad_phase(pose, segs, circs_broad, body_radius + sweep + 1e-6)
+            # per-substep clearance of the envs that may touch: pymunk only where needed
+            if near.size:
+                c_sub = clearance_many(poses[:, near, :2], segs[near], circs[near])
+                margin = margin_speed * dt[near] if self.moving else 0.0
+                may_touch[:, near] = c_sub <= body_radius[near] + margin + 1e-6
         collided = np.zeros(n, dtype=bool)
         final_pose = poses[-1].copy()
         final_odom = odoms[-1].copy()
-        # per-substep clearance of the envs that may touch: pymunk only where it is needed
-        may_touch = np.zeros((k_sub + 1, n), dtype=bool)
-        if near.size:
-            c_sub = clearance_many(poses[:, near, :2], segs[near], circs[near])
-            margin = margin_speed * dt[near] if self.moving else 0.0
-            may_touch[:, near] = c_sub <= body_radius[near] + margin + 1e-6
         if near.size and speeds is None:
             speeds = np.stack([v, w, v, w], axis=1)
         for i in near.tolist():

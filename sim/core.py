@@ -446,13 +446,12 @@ class BatchSim:
             wheel_end, poses, odoms, speeds, v, w, v_true, w_true = motion.substeps(
                 self.wheels, self.pose, self.odom, radps, dt, dts, t, noise_f, slip
             )
-        sweep = ((np.abs(v_true) + np.abs(w_true) * motion.body_radius) * dts).sum(axis=0)
         self.wheels = wheel_end
         geo = self.world
-        mov_before = mov_after = None
+        mov_before = mov_after = extra_sweep = None
         if self.n_moving:
             mov_before, mov_after = geo.advance_moving(dt)
-            sweep += self.config.moving_obstacle_speed_mps * dt
+            extra_sweep = self.config.moving_obstacle_speed_mps * dt
             geo.write_moving()  # the obstacles' new positions into circ_pad
         # ---- collisions: numpy broad phase, pymunk narrow phase
         circs = geo.circ_pad
@@ -471,7 +470,9 @@ class BatchSim:
             w,
             dt,
             dts,
-            motion.body_radius + sweep + 1e-6,
+            v_true,
+            w_true,
+            extra_sweep,
             motion.body_radius,
             self.config.moving_obstacle_speed_mps,
             geo.seg_pad,

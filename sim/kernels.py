@@ -251,6 +251,89 @@ def _wavefront_sweeps(
             return
 
 
+def _clearance(px: float, py: float, segs: F64, circs: F64, i: int) -> float:
+    """Distance from (px, py) to world i's nearest segment or circle (as ``clearance_many``)."""
+    d = np.inf
+    for j in range(segs.shape[1]):
+        ax = segs[i, j, 0]
+        ay = segs[i, j, 1]
+        ex = segs[i, j, 2] - ax
+        ey = segs[i, j, 3] - ay
+        ll = max(ex * ex + ey * ey, 1e-18)
+        u = min(max(((px - ax) * ex + (py - ay) * ey) / ll, 0.0), 1.0)
+        dj = math.hypot(px - ax - u * ex, py - ay - u * ey)
+        if dj < d:
+            d = dj
+    for j in range(circs.shape[1]):
+        r = circs[i, j, 2]
+        if r > 0:
+            dj = math.hypot(px - circs[i, j, 0], py - circs[i, j, 1]) - r
+            if dj < d:
+                d = dj
+    return d
+
+
+def _broad_phase(
+    pose: F64,
+    poses: F64,
+    v: F64,
+    w: F64,
+    dts: F64,
+    body_radius: F64,
+    extra: F64,
+    segs: F64,
+    circs_start: F64,
+    circs_end: F64,
+    use_anchor: bool,
+    anchor_xy: F64,
+    anchor_clear: F64,
+    margin: F64,
+    near: npt.NDArray[np.bool_],
+    may_touch: npt.NDArray[np.bool_],
+) -> None:
+    """The broad phase of :class:`~mapless.sim.collisions.Collisions` for N envs.
+
+    Reach of env i: its footprint's circumscribed radius plus what it can sweep this step
+    (Σ_k (|v_k| + |w_k|·r)·dt_k, plus ``extra[i]`` for moving obstacles). With ``use_anchor``
+    (static worlds) the clearance at the anchor minus the distance moved bounds the
+    clearance from below; only where that bound is not above the reach is the clearance
+    computed (and the anchor moved). Sets ``near[i]`` where clearance <= reach and, for
+    those, ``may_touch[k, i]`` where the clearance at substep k is <= r + margin[i] + 1e-6.
+    """
+    n = pose.shape[0]
+    k_sub = v.shape[0]
+    for i in range(n):
+        r = body_radius[i]
+        sweep = 0.0
+        for k in range(k_sub):
+            term = (abs(v[k, i]) + abs(w[k, i]) * r) * dts[i]
+            sweep = term if k == 0 else sweep + term
+        sweep += extra[i]
+        reach = r + sweep + 1e-6
+        px = pose[i, 0]
+        py = pose[i, 1]
+        near[i] = False
+        if use_anchor:
+            moved = math.hypot(px - anchor_xy[i, 0], py - anchor_xy[i, 1])
+            if not anchor_clear[i] - moved - 1e-9 <= reach:
+                continue
+            clear = _clearance(px, py, segs, circs_start, i)
+            anchor_xy[i, 0] = px
+            anchor_xy[i, 1] = py
+            anchor_clear[i] = clear
+        else:
+            clear = _clearance(px, py, segs, circs_start, i)
+        if not clear <= reach:
+            continue
+        near[i] = True
+        limit = r + margin[i] + 1e-6
+        for k in range(k_sub + 1):
+            c = _clearance(poses[k, i, 0], poses[k, i, 1], segs, circs_end, i)
+            may_touch[k, i] = c <= limit
+
+
+#: Plain functions that kernels call (compiled before the first kernel).
+_HELPERS = ("_clearance",)
 _compiled: dict[str, Callable[..., None]] = {}
 _missing_reported = False
 
@@ -288,7 +371,11 @@ def _dispatcher(func: Callable[..., None]) -> Any:
     if name not in _compiled:
         import numba
 
-        _compiled[name] = numba.njit(cache=True, nogil=True, error_model="numpy")(func)
+        jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+        for helper in _HELPERS:  # functions the kernels call: compiled in their place
+            if not hasattr(globals()[helper], "py_func"):
+                globals()[helper] = jit(globals()[helper])
+        _compiled[name] = jit(func)
     return _compiled[name]
 
 
@@ -300,6 +387,11 @@ def cast_kernel() -> Any:
 def motion_kernel() -> Any:
     """The numba dispatcher of the motion kernel."""
     return _dispatcher(_motion_arcs)
+
+
+def broad_phase_kernel() -> Any:
+    """The numba dispatcher of the broad-phase kernel."""
+    return _dispatcher(_broad_phase)
 
 
 def wavefront_kernel() -> Any:
