@@ -11,11 +11,12 @@ contact-free pose.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
 
-from mapless.sim.kernels import broad_phase_kernel, use_numba
+from mapless.sim.kernels import broad_phase_kernel, footprint_kernel, use_numba
 from mapless.sim.motion import arc
 from mapless.sim.world import World
 
@@ -24,6 +25,28 @@ I64 = npt.NDArray[np.int64]
 Bool = npt.NDArray[np.bool_]
 
 BISECTION_ITERATIONS = 9
+#: The compiled pre-check leaves to pymunk every pose whose footprint is within this gap (m)
+#: of the geometry: far beyond round-off, so it never hides a contact pymunk would report.
+#: It tests the footprint against edges and circles, which is exact while the robot's centre
+#: is outside every obstacle: the simulator keeps it so (robots start clear and stop at the
+#: first contact pymunk reports). tests/test_sim_kernels.py checks it against pymunk.
+PRECHECK_GAP_M = 1e-3
+
+
+def _precheck(world: World, edges: F64, circs: F64, i: int) -> Callable[[F64], bool]:
+    """``clear_of(pose)`` for env i: the footprint is more than PRECHECK_GAP_M from
+    everything (compiled polygon-vs-edges/circles distance)."""
+    kernel = footprint_kernel()
+    footprint = world.footprint
+    radius = float(world.robot.footprint_radius_m)
+    reach = float(world.radius)
+
+    def clear_of(pose: F64) -> bool:
+        x, y, yaw = pose.tolist()
+        gap = kernel(x, y, yaw, footprint, radius, reach, edges, circs, i)
+        return bool(gap > PRECHECK_GAP_M)
+
+    return clear_of
 
 
 def clearance_many(points: F64, segs: F64, circs: F64) -> F64:
@@ -113,6 +136,7 @@ class Collisions:
         circs_broad: F64,
         mov_before: F64 | None,
         mov_after: F64 | None,
+        collision_edges: F64 | None = None,
     ) -> tuple[Bool, F64, F64]:
         """Collisions of one step: (collided (N,), final pose, final odometry (N, 3)).
 
@@ -122,6 +146,9 @@ class Collisions:
         footprint can sweep Σ (|v| + |w|·r)·dt plus ``extra_sweep`` (moving obstacles).
         ``circs_broad`` are the circles at the start of the step (moving obstacles),
         ``circs`` at its end; ``margin_speed`` is the moving obstacles' speed.
+        ``collision_edges`` (N, S', 4) (static worlds, with the compiled kernels): where the
+        footprint is more than :data:`PRECHECK_GAP_M` clear of them and of the circles,
+        pymunk is not asked (it would find no contact).
         """
         n = self.n
         k_sub = poses.shape[0] - 1
@@ -156,9 +183,13 @@ class Collisions:
             assert speeds is not None
             world = worlds[i]
             assert world is not None
+            clear_of = None
+            if self.compiled and not self.moving and collision_edges is not None:
+                clear_of = _precheck(world, collision_edges, circs, i)
             hit = self.narrow_phase(
-                world, i, poses, odoms, speeds, dts, mov_before, mov_after, may_touch[:, i]
-            )
+                world, i, poses, odoms, speeds, dts, mov_before, mov_after, may_touch[:, i],
+                clear_of,
+            )  # fmt: skip
             if hit is not None:
                 collided[i] = True
                 final_pose[i], final_odom[i] = hit
@@ -175,11 +206,17 @@ class Collisions:
         mov_before: F64 | None,
         mov_after: F64 | None,
         may_touch: Bool,
+        clear_of: Callable[[F64], bool] | None = None,
     ) -> tuple[F64, F64] | None:
-        """pymunk contact detection along env i's substeps: (pose, odom) at contact, or None."""
+        """pymunk contact detection along env i's substeps: (pose, odom) at contact, or None.
+
+        ``clear_of(pose)``, when given, says True where the footprint certainly touches
+        nothing (pymunk is then not asked)."""
         k_sub = len(speeds)
 
         def touches(pose: F64, tau: float) -> bool:
+            if clear_of is not None and clear_of(pose):
+                return False
             w.body.position = (float(pose[0]), float(pose[1]))
             w.body.angle = float(pose[2])
             if w.moving_bodies and mov_before is not None and mov_after is not None:

@@ -480,6 +480,7 @@ class BatchSim:
             circs_broad,
             mov_before,
             mov_after,
+            geo.col_pad,
         )
         self.wheels[collided] = 0.0
         self.pose = final_pose

@@ -332,9 +332,108 @@ def _broad_phase(
             may_touch[k, i] = c <= limit
 
 
+def _point_segment(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    """Distance from a point to a segment."""
+    ex = bx - ax
+    ey = by - ay
+    ll = max(ex * ex + ey * ey, 1e-18)
+    u = min(max(((px - ax) * ex + (py - ay) * ey) / ll, 0.0), 1.0)
+    return math.hypot(px - ax - u * ex, py - ay - u * ey)
+
+
+def _inside_convex(px: float, py: float, vx: F64, vy: F64) -> bool:
+    """Whether a point is inside (or on) a convex polygon of either orientation."""
+    m = vx.shape[0]
+    pos = False
+    neg = False
+    for j in range(m):
+        k = (j + 1) % m
+        cross = (vx[k] - vx[j]) * (py - vy[j]) - (vy[k] - vy[j]) * (px - vx[j])
+        if cross > 0.0:
+            pos = True
+        elif cross < 0.0:
+            neg = True
+    return not (pos and neg)
+
+
+def _footprint_clearance(
+    x: float,
+    y: float,
+    yaw: float,
+    footprint: F64,
+    radius: float,
+    reach: float,
+    edges: F64,
+    circs: F64,
+    i: int,
+) -> float:
+    """A lower bound of the gap between the robot's footprint at (x, y, yaw) and world i's
+    collision geometry (edges (N, S, 4), circles (N, C, 3)): exact where the footprint is
+    clear, 0 where anything crosses or nearly touches it. ``footprint`` (P, 2) is a convex
+    polygon in the robot frame; without one (P = 0) it is a disc of ``radius``. ``reach``
+    is the footprint's circumscribed radius: surfaces farther than reach + 1 cm from (x, y)
+    only bound the gap (distance − reach) without the polygon test."""
+    if footprint.shape[0] == 0:
+        return _clearance(x, y, edges, circs, i) - radius
+    m = footprint.shape[0]
+    c = math.cos(yaw)
+    sn = math.sin(yaw)
+    vx = np.empty(m)
+    vy = np.empty(m)
+    for j in range(m):
+        vx[j] = x + c * footprint[j, 0] - sn * footprint[j, 1]
+        vy[j] = y + sn * footprint[j, 0] + c * footprint[j, 1]
+    d = np.inf
+    for s in range(edges.shape[1]):
+        ax = edges[i, s, 0]
+        ay = edges[i, s, 1]
+        bx = edges[i, s, 2]
+        by = edges[i, s, 3]
+        far = _point_segment(x, y, ax, ay, bx, by) - reach
+        if far > 0.01:
+            d = min(d, far)
+            continue
+        if _inside_convex(ax, ay, vx, vy):
+            return 0.0
+        for j in range(m):
+            k = (j + 1) % m
+            cx = vx[j]
+            cy = vy[j]
+            dx = vx[k]
+            dy = vy[k]
+            o1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+            o2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
+            o3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
+            o4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
+            if o1 * o2 <= 0.0 and o3 * o4 <= 0.0:
+                return 0.0  # crossing (or collinear: let pymunk decide)
+            d = min(
+                d,
+                _point_segment(cx, cy, ax, ay, bx, by),
+                _point_segment(ax, ay, cx, cy, dx, dy),
+                _point_segment(bx, by, cx, cy, dx, dy),
+            )
+    for s in range(circs.shape[1]):
+        r = circs[i, s, 2]
+        if not r > 0.0:
+            continue
+        px = circs[i, s, 0]
+        py = circs[i, s, 1]
+        far = math.hypot(px - x, py - y) - r - reach
+        if far > 0.01:
+            d = min(d, far)
+            continue
+        if _inside_convex(px, py, vx, vy):
+            return 0.0
+        for j in range(m):
+            k = (j + 1) % m
+            d = min(d, _point_segment(px, py, vx[j], vy[j], vx[k], vy[k]) - r)
+    return max(d, 0.0)
+
+
 #: Plain functions that kernels call (compiled before the first kernel).
-_HELPERS = ("_clearance",)
-_compiled: dict[str, Callable[..., None]] = {}
+_HELPERS = ("_clearance", "_point_segment", "_inside_convex")
+_compiled: dict[str, Callable[..., Any]] = {}
 _missing_reported = False
 
 
@@ -364,7 +463,7 @@ def use_numba() -> bool:
     return False
 
 
-def _dispatcher(func: Callable[..., None]) -> Any:
+def _dispatcher(func: Callable[..., Any]) -> Any:
     """The numba dispatcher of a kernel (compiled, or loaded from the cache, on its first
     call)."""
     name = func.__name__
@@ -387,6 +486,11 @@ def cast_kernel() -> Any:
 def motion_kernel() -> Any:
     """The numba dispatcher of the motion kernel."""
     return _dispatcher(_motion_arcs)
+
+
+def footprint_kernel() -> Any:
+    """The numba dispatcher of the footprint clearance (the narrow phase's pre-check)."""
+    return _dispatcher(_footprint_clearance)
 
 
 def broad_phase_kernel() -> Any:

@@ -117,6 +117,13 @@ class Layout:
     grid_res: float = 0.05
     map_frame: tuple[float, float, float] = (0.0, 0.0, 0.0)
     _clear_cache: dict[float, Bool] = field(default_factory=dict, repr=False)
+    _polygon_edges: list[F64] = field(default_factory=list, repr=False)
+
+    def polygon_edges(self) -> F64:
+        """Every edge of every obstacle polygon, hidden ones included (cached)."""
+        if not self._polygon_edges:
+            self._polygon_edges.append(polygon_edges(self.polygons))
+        return self._polygon_edges[0]
 
     def from_map_frame(self, x: float, y: float, yaw: float = 0.0) -> tuple[float, float, float]:
         """A pose given in the map frame, in the layout's frame (see ``map_frame``)."""

@@ -60,6 +60,10 @@ class World:
     static_body: pymunk.Body | None = field(default=None, repr=False)
     static_shapes: list[pymunk.Shape] = field(default_factory=list, repr=False)
     edges: F64 = field(default_factory=lambda: np.zeros((0, 4)))
+    #: what pymunk collides with, as edges: ``edges`` for maps, every polygon edge otherwise
+    collision_edges: F64 = field(default_factory=lambda: np.zeros((0, 4)))
+    #: the true footprint polygon (P, 2) in the robot frame (P = 0: a disc)
+    footprint: F64 = field(default_factory=lambda: np.zeros((0, 2)))
     anchor: F64 = field(default_factory=lambda: np.zeros(2))
     mount_error: float = 0.0
     range_bias: float = 0.0
@@ -119,6 +123,8 @@ class WorldGeometry:
         self.mov_len = np.ones((n, k))
         self.mov_pos = np.zeros((n, k, 2))
         self.seg_pad = np.full((n, 0, 4), FAR)
+        #: (N, S', 4) the collision edges (:attr:`World.collision_edges`), padded alike
+        self.col_pad = np.full((n, 0, 4), FAR)
         self.circ_pad = np.full((n, k, 3), FAR)
         self.circ_pad[..., 2] = 0.0
         self.n_static_circles = 0
@@ -154,6 +160,7 @@ class WorldGeometry:
             body=body,
             shape=shape,
             scale=scale,
+            footprint=np.asarray(robot.footprint, dtype=np.float64).reshape(-1, 2),
         )
         self.fill_space(world, start[:2], previous)
         return world
@@ -172,6 +179,7 @@ class WorldGeometry:
         if cropped:
             edges = edges_near(edges, center, self.crop_radius_m)
         world.edges = edges
+        world.collision_edges = edges if layout.edges_are_collision else layout.polygon_edges()
         world.anchor = np.array(center, dtype=np.float64)
         if (
             previous is not None
@@ -233,6 +241,13 @@ class WorldGeometry:
             self.n_static_circles = nc
         self.seg_pad[i] = FAR
         self.seg_pad[i, :ne] = w.edges
+        nce = w.collision_edges.shape[0]
+        if nce > self.col_pad.shape[1]:
+            grown = np.full((self.n, nce, 4), FAR)
+            grown[:, : self.col_pad.shape[1]] = self.col_pad
+            self.col_pad = grown
+        self.col_pad[i] = FAR
+        self.col_pad[i, :nce] = w.collision_edges
         self.circ_pad[i, : self.n_static_circles] = (FAR, FAR, 0.0)
         self.circ_pad[i, :nc] = w.layout.circles
 

@@ -166,3 +166,52 @@ def test_wavefront_kernel_gives_the_numpy_path_lengths(monkeypatch: pytest.Monke
                 got = sampling.wavefront(clear, start, cap, target)  # type: ignore[arg-type]
                 assert np.array_equal(got, want)
                 assert np.isfinite(want).sum() > 1
+
+
+@pytest.mark.parametrize("scenario", ["paper", "map"])
+def test_footprint_precheck_never_hides_a_pymunk_contact(scenario: str) -> None:
+    """Where the compiled pre-check says the footprint is clear by more than
+    PRECHECK_GAP_M, pymunk finds no contact; pymunk contacts all have a zero gap. Poses have
+    their centre outside every obstacle, as in the simulator (a robot starts clear and stops
+    at its first contact)."""
+    from conftest import MAPS, require_shared
+
+    from mapless.sim.collisions import PRECHECK_GAP_M
+    from mapless.sim.env import make_env
+    from mapless.sim.layout import points_in_polygons
+
+    opts = {"map_yaml": str(require_shared(MAPS["turtlebot3_world"]))} if scenario == "map" else {}
+    env = make_env(scenario, **opts)
+    env.reset(seed=0)
+    sim = env.sim
+    world = sim.worlds[0]
+    geo = sim.world
+    kernel = kernels.footprint_kernel()
+    lo_x, lo_y, hi_x, hi_y = world.layout.bounds
+    rng = np.random.default_rng(0)
+    counts = {"clear": 0, "contact": 0, "close": 0}
+    for _ in range(3000):
+        x, y = rng.uniform(lo_x, hi_x), rng.uniform(lo_y, hi_y)
+        yaw = rng.uniform(-math.pi, math.pi)
+        if scenario == "map":
+            row, col = world.layout.world_to_cell(np.array([x, y]))
+            if not world.layout.free[row, col]:
+                continue
+        elif points_in_polygons(np.array([[x, y]]), world.layout.polygons)[0]:
+            continue
+        gap = kernel(
+            x, y, yaw, world.footprint, world.robot.footprint_radius_m, world.radius,
+            geo.col_pad, geo.circ_pad, 0,
+        )  # fmt: skip
+        world.body.position = (x, y)
+        world.body.angle = yaw
+        contact = bool(world.space.shape_query(world.shape))
+        if gap > PRECHECK_GAP_M:
+            assert not contact, (x, y, yaw, gap)
+            counts["clear"] += 1
+        elif contact:
+            assert gap == 0.0
+            counts["contact"] += 1
+        else:
+            counts["close"] += 1
+    assert counts["clear"] > 300 and counts["contact"] > 20, counts
