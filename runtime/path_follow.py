@@ -2,9 +2,10 @@
 
 The policy was trained for goals a few metres away. A long mission comes as a path (a
 ``nav_msgs/Path`` from a global planner); :class:`PathFollower` turns it into a sequence of
-near goals: on every step it projects the robot onto the path, keeps the progress monotonic
-(the robot never "goes back" along the path, even where the path passes near itself), and
-returns the point ``lookahead_m`` further along the path. Near the end that point is the
+near goals: on every step it projects the robot onto the path (the whole path on the first step, so a
+path need not start at the robot; afterwards only up to two look-ahead distances past the
+progress), keeps the progress monotonic (the robot never "goes back" along the path, even where
+the path passes near itself), and returns the point ``lookahead_m`` further along the path. Near the end that point is the
 path's last pose, so the controller's goal tolerance decides when the path is done.
 """
 
@@ -20,6 +21,8 @@ from mapless.runtime.errors import MaplessRuntimeError
 
 #: How far ahead of the current progress the projection may jump in one step (× look-ahead).
 SEARCH_WINDOW = 2.0
+#: Poses closer than this to the previous one are dropped (m).
+MIN_SPACING_M = 1e-6
 #: Bound on path coordinates (m): the same bound as a goal's.
 MAX_COORDINATE_M = 1.0e6
 
@@ -59,6 +62,7 @@ class PathFollower:
         self.points = np.zeros((0, 2), dtype=np.float64)
         self._arc = np.zeros(0, dtype=np.float64)
         self.progress_m = 0.0
+        self._located = False
 
     @property
     def active(self) -> bool:
@@ -78,13 +82,17 @@ class PathFollower:
     def set_path(self, points: Sequence[Sequence[float]] | npt.ArrayLike) -> None:
         """Replace the path (an empty one clears it); progress starts again from its start."""
         p = validate_path(points)
-        if len(p) > 1:  # drop repeated poses: zero-length segments have no direction
-            keep = np.concatenate(([True], np.any(np.diff(p, axis=0) != 0.0, axis=1)))
+        if len(p) > 1:  # drop repeated poses (under 1 µm apart): no direction to follow
+            keep = [0]
+            for k in range(1, len(p)):
+                if math.hypot(*(p[k] - p[keep[-1]])) > MIN_SPACING_M:
+                    keep.append(k)
             p = p[keep]
         self.points = p
         seg = np.hypot(*np.diff(p, axis=0).T) if len(p) > 1 else np.zeros(0)
         self._arc = np.concatenate(([0.0], np.cumsum(seg))) if len(p) else np.zeros(0)
         self.progress_m = 0.0
+        self._located = False
 
     def clear(self) -> None:
         """Forget the path."""
@@ -99,7 +107,9 @@ class PathFollower:
         closest = a + t[:, None] * d
         dist = np.hypot(*(closest - xy).T)
         s = self._arc[:-1] + t * np.sqrt(length2)
-        reach = self.progress_m + SEARCH_WINDOW * self.lookahead_m
+        reach = (
+            self.progress_m + SEARCH_WINDOW * self.lookahead_m if self._located else self.length_m
+        )
         candidates = np.flatnonzero((self._arc[1:] >= self.progress_m) & (self._arc[:-1] <= reach))
         if candidates.size == 0:
             return self.progress_m
@@ -128,6 +138,7 @@ class PathFollower:
             return self.end
         s = self._project(np.array([x, y], dtype=np.float64))
         self.progress_m = max(self.progress_m, s)
+        self._located = True
         return self.point_at(self.progress_m + self.lookahead_m)
 
     def remaining_m(self) -> float:

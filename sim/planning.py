@@ -23,10 +23,7 @@ from mapless.sim.sampling import coarsen
 F64 = npt.NDArray[np.float64]
 
 _MOVES = [
-    (dr, dc, math.hypot(dr, dc))
-    for dr in (-1, 0, 1)
-    for dc in (-1, 0, 1)
-    if (dr, dc) != (0, 0)
+    (dr, dc, math.hypot(dr, dc)) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if (dr, dc) != (0, 0)
 ]
 
 
@@ -64,7 +61,7 @@ def astar(
         return max(dr, dc) + (math.sqrt(2.0) - 1.0) * min(dr, dc)
 
     best = np.full(free.shape, np.inf)
-    parent = -np.ones(free.shape + (2,), dtype=np.int64)
+    parent = -np.ones((*free.shape, 2), dtype=np.int64)
     best[start] = 0.0
     frontier = [(heuristic(*start), 0.0, start)]
     while frontier:

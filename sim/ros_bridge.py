@@ -414,6 +414,7 @@ def closed_loop(
     domain_id: int | None = None,
     realtime: bool = False,
     node_params: Mapping[str, Any] | None = None,
+    follow_path: bool = False,
     **sim_config: Any,
 ) -> ClosedLoopResult:
     """Drive the simulated robot with ``mapless node`` over localhost DDS, to the goal.
@@ -432,6 +433,10 @@ def closed_loop(
         domain_id: ROS domain (default: random in 1..100).
         realtime: pace the loop at the control period (default: as fast as the node answers).
         node_params: extra ROS parameters for the node.
+        follow_path: instead of the goal, publish an A* path from the start to the goal on
+            the episode's map (:func:`mapless.sim.follow.episode_path`) on ``~/plan``; the
+            node follows it with its look-ahead waypoint. ``obs_max_abs_diff`` is then not
+            measured (the node's goal input is the waypoint, the simulator's the goal).
 
     Raises:
         SimError: the node failed to start or stopped answering.
@@ -460,9 +465,17 @@ def closed_loop(
         start_distance = float(info["goal_distance"])
         with SimRobotEndpoint(domain) as ep, NodeProcess(model_path, domain, params) as node:
             ep.wait_for_node(process=node)
-            ep.publish_goal(*goal)
-            if ep.probe_until(lambda s: s["goal"] == list(goal), 10.0) is None:
-                raise SimError(f"the node did not take the goal {goal}\n{node.log_tail()}")
+            if follow_path:
+                from mapless.sim.follow import episode_path
+
+                path = episode_path(env)
+                ep.publish_path(path)
+                if ep.probe_until(lambda s: s["path"] is not None, 10.0) is None:
+                    raise SimError(f"the node did not take the path\n{node.log_tail()}")
+            else:
+                ep.publish_goal(*goal)
+                if ep.probe_until(lambda s: s["goal"] == list(goal), 10.0) is None:
+                    raise SimError(f"the node did not take the goal {goal}\n{node.log_tail()}")
             outcome, steps, diff = "wall_timeout", 0, 0.0
             distance = start_distance
             answers: list[dict[str, Any]] = []
@@ -494,7 +507,7 @@ def closed_loop(
                     raise SimError(f"no wheel command for the scan stamped {stamp}")
                 wheels = np.asarray(ep.wheels[index][1], dtype=np.float64)
                 answers.append(status)
-                if status["obs"] is not None:
+                if status["obs"] is not None and not follow_path:
                     diff = max(diff, float(np.max(np.abs(np.asarray(status["obs"]) - obs))))
                 action = wheel_radps_to_actions(wheels, robot)
                 obs, _, terminated, truncated, info = env.step(action)
