@@ -2,11 +2,12 @@
 
 The policy was trained for goals a few metres away. A long mission comes as a path (a
 ``nav_msgs/Path`` from a global planner); :class:`PathFollower` turns it into a sequence of
-near goals: on every step it projects the robot onto the path (the whole path on the first step, so a
-path need not start at the robot; afterwards only up to two look-ahead distances past the
-progress), keeps the progress monotonic (the robot never "goes back" along the path, even where
-the path passes near itself), and returns the point ``lookahead_m`` further along the path. Near the end that point is the
-path's last pose, so the controller's goal tolerance decides when the path is done.
+near goals. On every step it projects the robot onto the path: onto the whole path on the
+first step (a path need not start at the robot), afterwards only up to two look-ahead
+distances past the progress. The progress is monotonic: the robot never "goes back" along the
+path, even where the path passes near itself. The waypoint is the point ``lookahead_m``
+further along the path; near the end it is the path's last pose, so the controller's goal
+tolerance decides when the path is done.
 """
 
 from __future__ import annotations
