@@ -1,16 +1,22 @@
-"""ROS 2 side of ``mapless bench latency``: the node's end-to-end latency over localhost DDS.
+"""``mapless bench node``: scan published -> /cmd_vel received, node vs a bare rclpy relay.
 
-``python -m mapless.bench.node_latency --model POLICY.onnx [--scans 2000] [--rate 50]``
-starts ``mapless node`` in its own process (:class:`mapless.sim.ros_bridge.NodeProcess`) and,
-in this process, a publisher/subscriber (:class:`mapless.sim.ros_bridge.RosEndpoint`). For each
-scan it publishes fresh odometry, 3 ms later the LaserScan, and waits for the node's command on
-``/cmd_vel``: the end-to-end latency is the time from just before ``publish(scan)`` to the
-command's subscription callback here (both ``time.monotonic``), so it includes DDS both ways,
-the node's executor and the whole :class:`~mapless.runtime.controller.Controller` step. The
-node's own ``latency_ms`` (scan callback → command published) comes from its status topic.
+The ratio benchmark (issue 13): this process publishes LaserScans at 20 Hz and times each
+until its command arrives, over localhost DDS, for
 
-Scans are paced at ``--rate`` Hz (one outstanding scan at a time). Prints one JSON object.
-It lives outside ``mapless.runtime`` because only ``runtime/ros_node.py`` may import rclpy there.
+* ``mapless node`` in its own process, once per executor asked for (``--executors``), with a
+  far goal so that the policy runs on every scan;
+* a bare rclpy relay (:mod:`mapless.bench.relay`, own process: subscribe scan -> publish
+  Twist), the floor any rclpy node pays.
+
+Every process is namespaced, so all run side by side on one domain and idle between their
+blocks; the blocks are interleaved (relay, node, relay, node, ...) and each target's p50/p99 is
+the median over its blocks. The node and the relay are pinned to one core, this process to the
+other (``taskset``). The ratio node p99 / relay p99 is the target (<= 1.5). It also times, in
+this process, the message conversion the node does (``ranges`` through the buffer protocol)
+against a per-beam loop.
+
+``python -m mapless.bench.node_latency --model POLICY.onnx [--scans 2000] [--rate 50]`` is the
+older end-to-end measurement that ``mapless bench latency`` runs (one JSON line).
 """
 
 from __future__ import annotations
@@ -20,14 +26,19 @@ import json
 import logging
 import math
 import os
+import platform
+import shutil
 import sys
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mapless.bench.latency import make_scans, stats_us
+from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.ros.launch import NodeProcess, random_domain_id
 from mapless.sim.ros_bridge import SimRobotEndpoint, make_scan
 
@@ -175,6 +186,296 @@ def measure_node_latency(
         "n_scans": n_scans,
         "rate_hz": rate_hz,
     }
+
+
+# --------------------------------------------------------------------------- mapless bench node
+
+
+@dataclass
+class _Target:
+    """One process under test: its namespace, process, and this side's pub/sub."""
+
+    name: str
+    namespace: str
+    process: NodeProcess
+    scan_pub: Any = None
+    odom_pub: Any = None
+    cmd_sub: Any = None
+    arrivals: list[float] = field(default_factory=list)
+    blocks: list[dict[str, float]] = field(default_factory=list)
+    lost: int = 0
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _pinned(command: list[str], core: int | None) -> list[str]:
+    return (
+        ["taskset", "-c", str(core), *command]
+        if core is not None and shutil.which("taskset")
+        else command
+    )
+
+
+def conversion_timings(beams: int = 360, repeats: int = 2_000) -> dict[str, float]:
+    """Per-message cost (µs) of reading ``ranges`` as float32 numpy: what the node does (the
+    array.array rclpy gives, through the buffer protocol), ``np.frombuffer``, and a per-beam
+    Python loop."""
+    scan = make_scans(beams, count=1)[0]
+    msg = make_scan(
+        scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max
+    )
+
+    def per_call(fn: Any) -> float:
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        return 1e6 * (time.perf_counter() - t0) / repeats
+
+    return {
+        "buffer_protocol_us": per_call(lambda: np.asarray(msg.ranges, dtype=np.float32)),
+        "frombuffer_us": per_call(lambda: np.frombuffer(msg.ranges, dtype=np.float32)),
+        "python_list_us": per_call(lambda: np.array([float(r) for r in msg.ranges], np.float32)),
+    }
+
+
+def bench_node(
+    model: str | os.PathLike[str],
+    *,
+    executors: tuple[str, ...] = ("single", "events"),
+    scans_per_block: int = 100,
+    blocks: int = 5,
+    rate_hz: float = 20.0,
+    beams: int = 360,
+    cores: tuple[int, int] | None = (0, 1),
+) -> dict[str, Any]:
+    """Interleaved blocks of scans to the node (per executor) and to the relay; see module doc.
+
+    Returns the medians over blocks per target (``p50_ms``, ``p99_ms``), the ratios to the
+    relay, the block values, the conversion timings, the CPU and the load.
+    """
+    import rclpy
+    from geometry_msgs.msg import Twist
+    from nav_msgs.msg import Odometry
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import LaserScan
+
+    from mapless.runtime.ros.launch import LOCALHOST_ENV, node_command
+
+    for key, value in LOCALHOST_ENV.items():
+        os.environ.setdefault(key, value)
+    domain = random_domain_id()
+    load_start = os.getloadavg()[0]
+    bench_core, target_core = cores if cores is not None else (None, None)
+    params = {"goal_x": 30.0, "goal_y": 10.0, "odom_timeout": 10.0, "scan_timeout": 10.0}
+    targets: list[_Target] = []
+    try:
+        relay_cmd = [
+            sys.executable,
+            "-m",
+            "mapless.bench.relay",
+            "--ros-args",
+            "-r",
+            "__ns:=/bench_relay",
+        ]
+        targets.append(
+            _Target(
+                "relay",
+                "bench_relay",
+                NodeProcess(None, domain, command=_pinned(relay_cmd, target_core)),
+            )
+        )
+        for kind in executors:
+            cmd = node_command(
+                model, {**params, "executor": kind}, ros_args=("-r", f"__ns:=/bench_{kind}")
+            )
+            targets.append(
+                _Target(
+                    f"node_{kind}",
+                    f"bench_{kind}",
+                    NodeProcess(None, domain, command=_pinned(cmd, target_core)),
+                )
+            )
+        context = Context()
+        rclpy.init(
+            context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO
+        )
+        node = Node("bench_node", context=context)
+        spinner = SingleThreadedExecutor(context=context)
+        spinner.add_node(node)
+        reliable = QoSProfile(
+            depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+        )
+        for t in targets:
+            t.scan_pub = node.create_publisher(
+                LaserScan, f"/{t.namespace}/scan", qos_profile_sensor_data
+            )
+            t.odom_pub = node.create_publisher(Odometry, f"/{t.namespace}/odom", reliable)
+            t.cmd_sub = node.create_subscription(
+                Twist,
+                f"/{t.namespace}/cmd_vel",
+                lambda _msg, t=t: t.arrivals.append(time.monotonic()),
+                reliable,
+            )
+
+        def spin_until(predicate: Any, timeout_s: float) -> bool:
+            end = time.monotonic() + timeout_s
+            while not predicate():
+                if time.monotonic() > end:
+                    return False
+                spinner.spin_once(timeout_sec=0.005)
+            return True
+
+        def matched(t: _Target) -> bool:
+            if t.process.poll() is not None:
+                raise MaplessRuntimeError(f"{t.name} exited:\n{t.process.log_tail()}")
+            return t.scan_pub.get_subscription_count() > 0 and t.cmd_sub.get_publisher_count() > 0
+
+        if not spin_until(lambda: all(matched(t) for t in targets), 60.0):
+            raise MaplessRuntimeError("the node or the relay did not connect within 60 s")
+        if bench_core is not None and hasattr(os, "sched_setaffinity"):
+            os.sched_setaffinity(0, {bench_core})
+        messages = [
+            make_scan(s.ranges, s.angle_min, s.angle_increment, s.range_min, s.range_max)
+            for s in make_scans(beams, count=64)
+        ]
+        odom = Odometry()
+        odom.header.frame_id = "odom"
+        odom.pose.pose.orientation.w = 1.0
+        period = 1.0 / rate_hz
+
+        def block(t: _Target, n: int, record: bool) -> None:
+            samples: list[float] = []
+            next_time = time.monotonic()
+            for i in range(n):
+                if i % 20 == 0:
+                    t.odom_pub.publish(odom)
+                    spinner.spin_once(timeout_sec=0.002)
+                msg = messages[i % len(messages)]
+                count = len(t.arrivals)
+                t0 = time.monotonic()
+                t.scan_pub.publish(msg)
+                if spin_until(lambda count=count: len(t.arrivals) > count, 1.0):
+                    samples.append(t.arrivals[count] - t0)
+                else:
+                    t.lost += 1
+                next_time += period
+                spin_until(lambda due=next_time: time.monotonic() >= due, period)
+            if record and samples:
+                ms = 1000.0 * np.asarray(samples)
+                p50, p99 = np.percentile(ms, [50, 99])
+                t.blocks.append({"p50_ms": float(p50), "p99_ms": float(p99), "n": len(samples)})
+
+        for t in targets:  # warm-up: connections, first-call costs, the node's first pose
+            block(t, 20, record=False)
+        for b in range(blocks):
+            order = targets if b % 2 == 0 else targets[::-1]
+            for t in order:
+                block(t, scans_per_block, record=True)
+        spinner.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    finally:
+        for t in targets:
+            t.process.stop()
+    result: dict[str, Any] = {
+        "what": "scan published in the benchmark process -> Twist on cmd_vel received there; "
+        "localhost DDS; node and relay in their own processes",
+        "rate_hz": rate_hz,
+        "beams": beams,
+        "scans_per_block": scans_per_block,
+        "blocks": blocks,
+        "cpu": _cpu_model(),
+        "cores": os.cpu_count(),
+        "pinned": cores is not None and shutil.which("taskset") is not None,
+        "load_average_1min": {"start": load_start, "end": os.getloadavg()[0]},
+        "targets": {},
+        "conversion": conversion_timings(beams),
+    }
+    for t in targets:
+        result["targets"][t.name] = {
+            "p50_ms": float(np.median([b["p50_ms"] for b in t.blocks])) if t.blocks else math.nan,
+            "p99_ms": float(np.median([b["p99_ms"] for b in t.blocks])) if t.blocks else math.nan,
+            "lost": t.lost,
+            "blocks": t.blocks,
+        }
+    relay = result["targets"]["relay"]
+    result["ratios"] = {
+        name: {
+            "p50": r["p50_ms"] / relay["p50_ms"],
+            "p99": r["p99_ms"] / relay["p99_ms"],
+        }
+        for name, r in result["targets"].items()
+        if name != "relay"
+    }
+    result["target_p99_ratio"] = 1.5
+    return result
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Options of ``mapless bench node``."""
+    parser.add_argument("--model", type=Path, help="ONNX policy (default: the shipped one)")
+    parser.add_argument(
+        "--executors", default="single,events", help="node executors to measure (comma list)"
+    )
+    parser.add_argument("--scans", type=int, default=100, help="scans per block (default 100)")
+    parser.add_argument("--blocks", type=int, default=5, help="blocks per target (default 5)")
+    parser.add_argument("--rate", type=float, default=20.0, help="scan rate, Hz (default 20)")
+    parser.add_argument("--no-pin", action="store_true", help="do not pin with taskset")
+    parser.add_argument("--out", type=Path, help="write the result as JSON here")
+
+
+def run(args: argparse.Namespace) -> int:
+    """``mapless bench node``: print both latencies and the ratios, write JSON."""
+    from mapless.runtime.version import REPO_ROOT
+
+    model = args.model or REPO_ROOT / "train" / "pretrained" / "policy.onnx"
+    if not Path(model).is_file():
+        raise MaplessRuntimeError(f"{model}: no such policy file (pass --model POLICY.onnx)")
+    if args.scans < 10 or args.blocks < 1:
+        raise MaplessRuntimeError("--scans must be >= 10 and --blocks >= 1")
+    executors = tuple(e.strip() for e in args.executors.split(",") if e.strip())
+    result = bench_node(
+        model,
+        executors=executors,
+        scans_per_block=args.scans,
+        blocks=args.blocks,
+        rate_hz=args.rate,
+        cores=None if args.no_pin else (0, 1),
+    )
+    print(
+        f"node benchmark: {args.blocks} interleaved blocks x {args.scans} scans at "
+        f"{args.rate:g} Hz, {result['cpu']}, load {result['load_average_1min']}"
+    )
+    for name, r in result["targets"].items():
+        ratio = result["ratios"].get(name)
+        tail = f"  ratio p50 {ratio['p50']:.2f}x  p99 {ratio['p99']:.2f}x" if ratio else ""
+        print(
+            f"  {name:<12} p50 {r['p50_ms']:7.3f} ms  p99 {r['p99_ms']:7.3f} ms  "
+            f"lost {r['lost']}{tail}"
+        )
+    conv = result["conversion"]
+    print(
+        f"  ranges -> numpy: buffer protocol (the node) {conv['buffer_protocol_us']:.1f} us, "
+        f"np.frombuffer {conv['frombuffer_us']:.1f} us, per-beam loop "
+        f"{conv['python_list_us']:.1f} us"
+    )
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"  written to {args.out}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

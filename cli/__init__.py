@@ -36,6 +36,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "train": ("mapless.bench.train", "training throughput"),
     "replay": ("mapless.bench.replay", "bag replay scans/s"),
     "latency": ("mapless.bench.latency", "scan-to-command latency"),
+    "node": ("mapless.bench.node_latency", "ROS 2 node vs a bare rclpy relay, scan -> cmd_vel"),
 }
 
 

@@ -35,9 +35,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--reward", default="shaped", help="simulator reward the returns are in (default shaped)"
     )
     parser.add_argument("--out", metavar="FILE", help="write the figures as JSON")
+    _configure_follow_path(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "follow_path", False):
+        return _run_follow_path(args)
     from mapless.train.envs import heldout_env_kwargs, make_vec_env
     from mapless.train.errors import TrainError
     from mapless.train.evaluate import evaluate, heldout_evaluation, heldout_seed, load_policy
@@ -86,6 +89,57 @@ def run(args: argparse.Namespace) -> int:
             f"  {where:24s} {r['episodes']:4d} episodes  success {r['success_rate']:6.1%}  "
             f"collision {r['collision_rate']:6.1%}  timeout {r['timeout_rate']:6.1%}  "
             f"steps {r['mean_steps']:6.1f}  return {r['mean_return']:8.2f}"
+        )
+    print("\n".join(lines))
+    return 0
+
+
+# --------------------------------------------------------------------------- --follow-path
+# Long missions: single far goal vs following an A* path (sim/follow.py; docs/deploy.md).
+
+
+def _configure_follow_path(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--follow-path",
+        action="store_true",
+        help="with --map: goals 15-30 m away, each run twice on the same seed, once toward the "
+        "goal and once along an A* path with the node's look-ahead waypoint; reports both "
+        "success rates (--episodes, default 200)",
+    )
+    parser.add_argument(
+        "--lookahead", type=float, default=1.0, help="--follow-path look-ahead (m, default 1.0)"
+    )
+
+
+def _run_follow_path(args: argparse.Namespace) -> int:
+    from mapless.sim import make_env
+    from mapless.sim.follow import MISSION_ENV, compare_missions
+    from mapless.train.errors import TrainError
+    from mapless.train.evaluate import load_policy
+
+    if args.map is None or not Path(args.map).is_file():
+        raise TrainError("--follow-path needs --map YAML (a map_server map with far goals)")
+    policy, meta = load_policy(args.policy)
+    seed = 0 if args.seed is None else args.seed
+    env = make_env("map", map_yaml=args.map, reward=args.reward, **MISSION_ENV)
+    try:
+        report = compare_missions(env, policy, args.episodes, seed, args.lookahead)
+    finally:
+        env.close()
+    report["policy"] = meta
+    report["map"] = args.map
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
+    lines = [f"policy {meta['path']} ({meta['kind']}), map {args.map}, seeds {seed}.."]
+    for mode in ("single_goal", "follow_path"):
+        r = report[mode]
+        lines.append(
+            f"  {mode:12s} {args.episodes:4d} episodes  success {r['success_rate']:6.1%}  "
+            f"collision {r['collision_rate']:6.1%}  timeout {r['timeout_rate']:6.1%}  "
+            f"start distance {r['mean_start_distance_m']:5.1f} m  "
+            f"path {r['mean_path_length_m']:5.1f} m"
         )
     print("\n".join(lines))
     return 0

@@ -8,11 +8,8 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-import numpy.typing as npt
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA
@@ -31,39 +28,6 @@ def stamp_to_s(stamp: Any) -> float:
 
 def _finite_or_none(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
-
-
-@dataclass(frozen=True)
-class ScanView:
-    """A LaserScan's fields with ``ranges`` as a zero-copy float32 numpy view.
-
-    rclpy gives ``ranges`` as an ``array.array('f')``; ``np.frombuffer`` wraps its memory
-    without a per-beam Python loop or copy. The contract reads any LaserScan-like object.
-    """
-
-    header: Any
-    angle_min: float
-    angle_increment: float
-    range_min: float
-    range_max: float
-    ranges: npt.NDArray[np.float32]
-
-    @classmethod
-    def of(cls, msg: Any) -> ScanView:
-        raw = msg.ranges
-        ranges = (
-            np.frombuffer(raw, dtype=np.float32)
-            if getattr(raw, "typecode", None) == "f"
-            else np.asarray(raw, dtype=np.float32)
-        )
-        return cls(
-            msg.header,
-            msg.angle_min,
-            msg.angle_increment,
-            msg.range_min,
-            msg.range_max,
-            ranges,
-        )
 
 
 def status_json(
@@ -147,7 +111,6 @@ def path_points(msg: Any) -> list[tuple[float, float]]:
 
 
 __all__ = [
-    "ScanView",
     "diagnostic_array",
     "marker_array",
     "path_points",

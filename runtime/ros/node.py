@@ -68,7 +68,6 @@ from mapless.runtime.health import HealthMonitor
 from mapless.runtime.markers import goal_polar, policy_markers
 from mapless.runtime.path_follow import PathFollower
 from mapless.runtime.ros.messages import (
-    ScanView,
     diagnostic_array,
     marker_array,
     path_points,
@@ -390,7 +389,10 @@ class MaplessCore:
             # The waypoints come from a validated path (finite, bounded): set directly, as
             # Controller.set_goal would, without logging every step.
             controller.goal = self.follower.waypoint(controller.pose[0], controller.pose[1])
-        result = controller.on_scan(ScanView.of(msg), now)
+        # The message goes to the controller as it is: rclpy's ``ranges`` is an array.array,
+        # which the contract reads through the buffer protocol (no per-beam Python loop;
+        # measured by ``mapless bench node``).
+        result = controller.on_scan(msg, now)
         self.scan_count += 1
         if self._plan_error is not None:
             self._publish(
