@@ -29,14 +29,24 @@ class Level(enum.IntEnum):
 
 #: Faults that clear by themselves when the inputs recover (a sensor hiccup, a stale pose).
 TRANSIENT_FAULTS = frozenset(
-    {"scan_timeout", "no_odometry", "odometry_stale", "scan_invalid", "no_valid_frontal_beam"}
+    {
+        "scan_timeout",
+        "stamp_invalid",
+        "no_odometry",
+        "odometry_invalid",
+        "odometry_stale",
+        "scan_invalid",
+        "no_valid_frontal_beam",
+    }
 )
 #: Faults that need a person: wrong wiring, a broken policy, an exception in the node.
 PERSISTENT_FAULTS = frozenset(
     {
+        "goal_invalid",
         "scan_geometry",
         "wrong_frame",
         "policy_error",
+        "internal_error",
         "model_rejected",
         "node_error",
         "plan_rejected",
