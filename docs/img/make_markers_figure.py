@@ -61,7 +61,9 @@ def _marker_msg(store: Any, m: MarkerData, t_ns: int) -> Any:
         colors=[color(r=c[0], g=c[1], b=c[2], a=c[3]) for c in m.colors],
         texture_resource="",
         texture=t["sensor_msgs/msg/CompressedImage"](
-            header=t["std_msgs/msg/Header"](stamp=stamp, frame_id=""), format="", data=np.zeros(0, np.uint8)
+            header=t["std_msgs/msg/Header"](stamp=stamp, frame_id=""),
+            format="",
+            data=np.zeros(0, np.uint8),
         ),
         uv_coordinates=[],
         text="",
@@ -77,9 +79,10 @@ def write_mcap(out: Path) -> int:
     controller = Controller(OnnxPolicy(POLICY))
     goal_set = False
     steps = 0
-    with AnyReader([BAG], default_typestore=store) as reader, Writer(
-        out, version=9, storage_plugin=StoragePlugin.MCAP
-    ) as writer:
+    with (
+        AnyReader([BAG], default_typestore=store) as reader,
+        Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer,
+    ):
         conn = writer.add_connection(TOPIC, MARKER_ARRAY, typestore=store)
         wanted = [c for c in reader.connections if c.topic in ("/scan", "/odom")]
         for c, t_ns, raw in reader.messages(connections=wanted):
@@ -105,7 +108,8 @@ def write_mcap(out: Path) -> int:
                 float(result.command.angular_z),
                 controller.contract.max_range_m,
             )
-            array = store.types[MARKER_ARRAY](markers=[_marker_msg(store, m, t_ns) for m in markers])
+            messages = [_marker_msg(store, m, t_ns) for m in markers]
+            array = store.types[MARKER_ARRAY](markers=messages)
             writer.write(conn, t_ns, store.serialize_cdr(array, MARKER_ARRAY))
             steps += 1
     return steps
@@ -115,7 +119,7 @@ def render(mcap: Path, step: int, png: Path) -> None:
     """Draw the ``step``-th MarkerArray of ``mcap`` as Foxglove's 3D panel would, top-down."""
     store = get_typestore(Stores.ROS2_HUMBLE)
     with AnyReader([mcap], default_typestore=store) as reader:
-        for k, (c, t_ns, raw) in enumerate(reader.messages()):
+        for k, (c, _t_ns, raw) in enumerate(reader.messages()):
             if k == step:
                 array = reader.deserialize(raw, c.msgtype)
                 break
