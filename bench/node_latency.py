@@ -209,6 +209,9 @@ class _Target:
     blocks: list[dict[str, float]] = field(default_factory=list)
     lost: int = 0
 
+    def on_command(self, msg: Any) -> None:
+        self.arrivals.append(time.monotonic())
+
 
 def _cpu_model() -> str:
     try:
@@ -266,6 +269,7 @@ def bench_node(
     relay, the block values, the conversion timings, the CPU and the load.
     """
     import rclpy
+    import rclpy.utilities
     from geometry_msgs.msg import Twist
     from nav_msgs.msg import Odometry
     from rclpy.context import Context
@@ -318,7 +322,7 @@ def bench_node(
         node = Node("bench_node", context=context)
         spinner = SingleThreadedExecutor(context=context)
         spinner.add_node(node)
-        reliable = QoSProfile(
+        reliable = QoSProfile(  # type: ignore[no-untyped-call]
             depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
         )
         for t in targets:
@@ -329,7 +333,7 @@ def bench_node(
             t.cmd_sub = node.create_subscription(
                 Twist,
                 f"/{t.namespace}/cmd_vel",
-                lambda _msg, t=t: t.arrivals.append(time.monotonic()),
+                t.on_command,
                 reliable,
             )
 
@@ -344,7 +348,8 @@ def bench_node(
         def matched(t: _Target) -> bool:
             if t.process.poll() is not None:
                 raise MaplessRuntimeError(f"{t.name} exited:\n{t.process.log_tail()}")
-            return t.scan_pub.get_subscription_count() > 0 and t.cmd_sub.get_publisher_count() > 0
+            subscribed = int(t.scan_pub.get_subscription_count()) > 0
+            return subscribed and int(t.cmd_sub.get_publisher_count()) > 0
 
         if not spin_until(lambda: all(matched(t) for t in targets), 60.0):
             raise MaplessRuntimeError("the node or the relay did not connect within 60 s")
@@ -372,7 +377,7 @@ def bench_node(
                 t.scan_pub.publish(msg)
                 if spin_until(lambda count=count: len(t.arrivals) > count, 1.0):
                     samples.append(t.arrivals[count] - t0)
-                else:
+                elif record:  # a best-effort scan lost in warm-up is discovery, not the target
                     t.lost += 1
                 next_time += period
                 spin_until(lambda due=next_time: time.monotonic() >= due, period)
@@ -388,8 +393,8 @@ def bench_node(
             for t in order:
                 block(t, scans_per_block, record=True)
         spinner.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        node.destroy_node()  # type: ignore[no-untyped-call]
+        rclpy.utilities.try_shutdown(context=context)  # type: ignore[no-untyped-call]
     finally:
         for t in targets:
             t.process.stop()

@@ -15,6 +15,7 @@ from types import FrameType
 from typing import Any
 
 import rclpy
+import rclpy.utilities
 from geometry_msgs.msg import Twist
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -61,8 +62,8 @@ def main(argv: list[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.05)
     finally:
         executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
+        node.destroy_node()  # type: ignore[no-untyped-call]
+        rclpy.utilities.try_shutdown()  # type: ignore[no-untyped-call]
     return 0
 
 

@@ -72,6 +72,7 @@ def run_mission(
         if follow_path:
             x, y = float(sim.odom[0, 0]), float(sim.odom[0, 1])
             waypoint = follower.waypoint(x, y)
+            assert waypoint is not None  # the path is set
             obs = build_state(
                 sim.sectors[0], sim.odom[0], waypoint, sim.prev_action[0], env.contract
             )
