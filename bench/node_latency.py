@@ -40,7 +40,7 @@ import numpy as np
 from mapless.bench.latency import make_scans, stats_us
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.ros.launch import NodeProcess, random_domain_id
-from mapless.sim.ros_bridge import SimRobotEndpoint, make_scan
+from mapless.sim.ros_bridge import SimRobotEndpoint, latency_stats, make_scan
 
 logger = logging.getLogger(__name__)
 
@@ -123,18 +123,6 @@ def measure_node(
     }
 
 
-def _stats(values: list[float]) -> dict[str, float]:
-    if not values:
-        return {}
-    a = np.asarray(values, dtype=np.float64)
-    return {
-        "p50": float(np.percentile(a, 50)),
-        "p99": float(np.percentile(a, 99)),
-        "max": float(a.max()),
-        "n": float(a.size),
-    }
-
-
 def measure_node_latency(
     model_path: str | os.PathLike[str],
     n_scans: int = 300,
@@ -183,9 +171,9 @@ def measure_node_latency(
             answers.append(status)
     running = [s for s in answers if s["state"] == "running"]
     return {
-        "latency_ms": _stats([float(s["latency_ms"]) for s in answers]),
-        "inference_ms": _stats([float(s["inference_ms"]) for s in running]),
-        "round_trip_ms": _stats(round_trip),
+        "latency_ms": latency_stats([float(s["latency_ms"]) for s in answers]),
+        "inference_ms": latency_stats([float(s["inference_ms"]) for s in running]),
+        "round_trip_ms": latency_stats(round_trip),
         "running": len(running),
         "n_scans": n_scans,
         "rate_hz": rate_hz,

@@ -395,7 +395,8 @@ class ClosedLoopResult:
         }
 
 
-def _stats(values: Sequence[float]) -> dict[str, float]:
+def latency_stats(values: Sequence[float]) -> dict[str, float]:
+    """p50, p99, max and n of ``values`` (empty dict for none)."""
     if not values:
         return {}
     a = np.asarray(values, dtype=np.float64)
@@ -538,8 +539,8 @@ def closed_loop(
             wall_time_s=wall,
             domain_id=domain,
             obs_max_abs_diff=diff,
-            latency_ms=_stats(latencies),
-            inference_ms=_stats(inference),
+            latency_ms=latency_stats(latencies),
+            inference_ms=latency_stats(inference),
             stopped_with_zero=stopped,
             node_exit_code=code,
             statuses=answers,
@@ -601,6 +602,7 @@ __all__ = [
     "NodeProcess",
     "SimRobotEndpoint",
     "closed_loop",
+    "latency_stats",
     "main",
     "make_scan",
     "random_domain_id",

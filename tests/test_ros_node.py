@@ -176,11 +176,14 @@ def test_watchdog_stops_the_robot_when_scans_stop(
         assert_zero(stop)
         # Within the time-out plus one watchdog period (and a margin for a loaded machine).
         assert timeout - 0.02 <= t_stop - t_last <= timeout + 1.0 / rate + 0.4, t_stop - t_last
+
         # It keeps commanding zero while the scans stay away...
-        endpoint.spin_for(0.3)
-        later = [s for _, s in endpoint.statuses if _ > t_stop]
-        assert len(later) >= 3 and all(s["fault"] == "scan_timeout" for s in later)
-        for s in later:
+        def later() -> list[dict[str, Any]]:
+            return [s for t, s in endpoint.statuses if t > t_stop]
+
+        assert endpoint.spin_until(lambda: len(later()) >= 3, timeout_s=3.0), later()
+        assert all(s["fault"] == "scan_timeout" for s in later())
+        for s in later():
             assert_zero(s)
         # ...and drives again when they come back.
         assert stepper.until(lambda s: s["state"] == "running")["wheel_radps"] != [0.0, 0.0]

@@ -230,13 +230,13 @@ def test_node_starts_with_each_shipped_parameter_file(
     path = shipped_params()[robot]
     policy = write_test_policy(tmp_path / f"{robot}.onnx", Contract.for_profile(robot))
     # The files switch the wheel topic off (turtlebot3_node has none); the endpoint waits for
-    # it, so it is switched back on after the file (later arguments win).
-    params = {"wheel_topic": "wheel_velocity_controller/commands"}
-    node = NodeProcess(
-        policy,
-        domain_id,
-        ros_args=("--params-file", str(path), "-p", f"wheel_topic:={params['wheel_topic']}"),
-    )
+    # it, so it is switched back on after the file (later arguments win). The Burger's file is
+    # given by name (`--params NAME`), the Waffle Pi's by path (`--params-file PATH`).
+    wheel = ("-p", "wheel_topic:=wheel_velocity_controller/commands")
+    if robot == "turtlebot3_burger":
+        node = NodeProcess(policy, domain_id, cli_args=("--params", robot), ros_args=wheel)
+    else:
+        node = NodeProcess(policy, domain_id, ros_args=("--params-file", str(path), *wheel))
     try:
         endpoint.wait_for_node(process=node)
         stepper = Stepper(endpoint)

@@ -46,6 +46,7 @@ def node_command(
     *,
     managed: bool = False,
     ros_args: Sequence[str] = (),
+    cli_args: Sequence[str] = (),
 ) -> list[str]:
     """The command line that starts ``mapless node`` with ROS parameters ``params``.
 
@@ -59,6 +60,7 @@ def node_command(
         args += ["--model", str(model_path)]
     if managed:
         args.append("--managed")
+    args += list(cli_args)
     if params or ros_args:
         args.append("--ros-args")
         for key, value in params.items():
@@ -79,6 +81,7 @@ class NodeProcess:
         params: ``-p name:=value`` parameters.
         managed: start the lifecycle node (``--managed``).
         ros_args: more ROS arguments (``-r __ns:=/robot1``, ``--params-file F``).
+        cli_args: more ``mapless node`` options (``--params turtlebot3_burger``).
         command: run this command line instead of ``mapless node`` (same environment).
     """
 
@@ -90,12 +93,19 @@ class NodeProcess:
         *,
         managed: bool = False,
         ros_args: Sequence[str] = (),
+        cli_args: Sequence[str] = (),
         command: Sequence[str] | None = None,
     ) -> None:
         self.args = (
             list(command)
             if command is not None
-            else node_command(model_path, dict(params or {}), managed=managed, ros_args=ros_args)
+            else node_command(
+                model_path,
+                dict(params or {}),
+                managed=managed,
+                ros_args=ros_args,
+                cli_args=cli_args,
+            )
         )
         env = {**os.environ, **LOCALHOST_ENV, "ROS_DOMAIN_ID": str(domain_id)}
         for key in ("_ROS_WHEELS_BOOTSTRAP_COMPLETE", "LD_LIBRARY_PATH"):
