@@ -394,8 +394,9 @@ class ClosedLoopResult:
         }
 
 
-def _stats(values: Sequence[float]) -> dict[str, float]:
-    return percentiles(values, (50, 99)) if values else {}
+def latency_stats(values: Sequence[float]) -> dict[str, float]:
+    """n, mean, p50, p99 and max of ``values`` (empty dict for none)."""
+    return percentiles(values, (50, 99)) if len(values) else {}
 
 
 def closed_loop(
@@ -407,6 +408,7 @@ def closed_loop(
     domain_id: int | None = None,
     realtime: bool = False,
     node_params: Mapping[str, Any] | None = None,
+    follow_path: bool = False,
     **sim_config: Any,
 ) -> ClosedLoopResult:
     """Drive the simulated robot with ``mapless node`` over localhost DDS, to the goal.
@@ -425,6 +427,10 @@ def closed_loop(
         domain_id: ROS domain (default: random in 1..100).
         realtime: pace the loop at the control period (default: as fast as the node answers).
         node_params: extra ROS parameters for the node.
+        follow_path: instead of the goal, publish an A* path from the start to the goal on
+            the episode's map (:func:`mapless.sim.follow.episode_path`) on ``~/plan``; the
+            node follows it with its look-ahead waypoint. ``obs_max_abs_diff`` is then not
+            measured (the node's goal input is the waypoint, the simulator's the goal).
 
     Raises:
         SimError: the node failed to start or stopped answering.
@@ -453,9 +459,17 @@ def closed_loop(
         start_distance = float(info["goal_distance"])
         with SimRobotEndpoint(domain) as ep, NodeProcess(model_path, domain, params) as node:
             ep.wait_for_node(process=node)
-            ep.publish_goal(*goal)
-            if ep.probe_until(lambda s: s["goal"] == list(goal), 10.0) is None:
-                raise SimError(f"the node did not take the goal {goal}\n{node.log_tail()}")
+            if follow_path:
+                from mapless.sim.follow import episode_path
+
+                path = episode_path(env)
+                ep.publish_path(path)
+                if ep.probe_until(lambda s: s["path"] is not None, 10.0) is None:
+                    raise SimError(f"the node did not take the path\n{node.log_tail()}")
+            else:
+                ep.publish_goal(*goal)
+                if ep.probe_until(lambda s: s["goal"] == list(goal), 10.0) is None:
+                    raise SimError(f"the node did not take the goal {goal}\n{node.log_tail()}")
             outcome, steps, diff = "wall_timeout", 0, 0.0
             distance = start_distance
             answers: list[dict[str, Any]] = []
@@ -491,7 +505,7 @@ def closed_loop(
                     raise SimError(f"no wheel command for the scan stamped {stamp}")
                 wheels = np.asarray(ep.wheels[index][1], dtype=np.float64)
                 answers.append(status)
-                if status["obs"] is not None:
+                if status["obs"] is not None and not follow_path:
                     diff = max(diff, float(np.max(np.abs(np.asarray(status["obs"]) - obs))))
                 action = wheel_radps_to_actions(wheels, robot)
                 obs, _, terminated, truncated, info = env.step(action)
@@ -516,8 +530,8 @@ def closed_loop(
             wall_time_s=wall,
             domain_id=domain,
             obs_max_abs_diff=diff,
-            latency_ms=_stats(latencies),
-            inference_ms=_stats(inference),
+            latency_ms=latency_stats(latencies),
+            inference_ms=latency_stats(inference),
             stopped_with_zero=stopped,
             node_exit_code=code,
             statuses=answers,
@@ -578,6 +592,7 @@ __all__ = [
     "NodeProcess",
     "SimRobotEndpoint",
     "closed_loop",
+    "latency_stats",
     "main",
     "make_scan",
     "random_domain_id",
