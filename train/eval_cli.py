@@ -4,7 +4,9 @@ Without ``--scenario``/``--map`` it runs the held-out evaluation: ``--episodes``
 episodes from the held-out test split plus ``--map-episodes`` in each shared map found. With
 ``--scenario NAME`` (held-out split for ``procedural``) or ``--map YAML`` it evaluates there
 only. ``--out FILE`` writes the figures as JSON (``success_rate``, ``collision_rate``,
-``timeout_rate``, ``mean_steps``, ``mean_return``, ...).
+``timeout_rate``, ``mean_steps``, ``mean_return``, the 95% Wilson intervals
+``success_ci95_low/high`` and ``collision_ci95_low/high``, ...); the printed table shows the
+same figures.
 """
 
 from __future__ import annotations
@@ -80,12 +82,31 @@ def run(args: argparse.Namespace) -> int:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(text + "\n")
-    lines = [f"policy {meta['path']} ({meta['kind']}), seed {seed}"]
-    for where, r in report["results"].items():
-        lines.append(
-            f"  {where:24s} {r['episodes']:4d} episodes  success {r['success_rate']:6.1%}  "
-            f"collision {r['collision_rate']:6.1%}  timeout {r['timeout_rate']:6.1%}  "
-            f"steps {r['mean_steps']:6.1f}  return {r['mean_return']:8.2f}"
-        )
-    print("\n".join(lines))
+    print(format_table(report["results"], f"policy {meta['path']} ({meta['kind']}), seed {seed}"))
     return 0
+
+
+def format_table(results: dict[str, dict[str, Any]], title: str) -> str:
+    """The printed evaluation table: per place, success with its 95% Wilson interval,
+    collisions with theirs, timeouts, mean steps and return."""
+    lines = [
+        title,
+        f"  {'where':24s} {'episodes':>8s}  {'success [95% CI]':>22s}  "
+        f"{'collision [95% CI]':>22s}  {'timeout':>7s}  {'steps':>6s}  {'return':>8s}",
+    ]
+    for where, r in results.items():
+        success = _rate_with_ci(r, "success")
+        collision = _rate_with_ci(r, "collision")
+        lines.append(
+            f"  {where:24s} {r['episodes']:8d}  {success:>22s}  {collision:>22s}  "
+            f"{r['timeout_rate']:7.1%}  {r['mean_steps']:6.1f}  {r['mean_return']:8.2f}"
+        )
+    return "\n".join(lines)
+
+
+def _rate_with_ci(r: dict[str, Any], name: str) -> str:
+    rate = float(r[f"{name}_rate"])
+    low, high = r.get(f"{name}_ci95_low"), r.get(f"{name}_ci95_high")
+    if low is None or high is None:
+        return f"{rate:.1%}"
+    return f"{rate:6.1%} [{100 * low:4.1f}, {100 * high:5.1f}]"

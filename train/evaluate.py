@@ -21,6 +21,7 @@ import numpy.typing as npt
 import torch
 
 from mapless.runtime.contract import Contract
+from mapless.runtime.stats import wilson_interval
 from mapless.train.errors import TrainError
 from mapless.train.models import ActorCritic
 from mapless.train.ppo import (
@@ -40,7 +41,11 @@ MAX_EVAL_STEPS = 100_000
 
 @dataclass
 class EvalResult:
-    """Figures of one evaluation (rates are fractions of ``episodes``)."""
+    """Figures of one evaluation (rates are fractions of ``episodes``).
+
+    :meth:`to_dict` adds the 95% Wilson intervals of the success and collision rates
+    (``success_ci95_low`` ... ``collision_ci95_high``), so every report carries its spread.
+    """
 
     episodes: int
     success_rate: float
@@ -54,8 +59,20 @@ class EvalResult:
     returns: list[float] = field(default_factory=list)
     lengths: list[int] = field(default_factory=list)
 
+    def rate_interval(self, rate: float) -> tuple[float, float]:
+        """95% Wilson interval of one of the rates (a fraction of ``episodes``)."""
+        return wilson_interval(round(rate * self.episodes), self.episodes)
+
+    def intervals(self) -> dict[str, float]:
+        """``success_ci95_low/high`` and ``collision_ci95_low/high`` (95% Wilson)."""
+        out: dict[str, float] = {}
+        for name in ("success", "collision"):
+            low, high = self.rate_interval(float(getattr(self, f"{name}_rate")))
+            out[f"{name}_ci95_low"], out[f"{name}_ci95_high"] = low, high
+        return out
+
     def to_dict(self, per_episode: bool = True) -> dict[str, Any]:
-        data = asdict(self)
+        data = {**asdict(self), **self.intervals()}
         if not per_episode:
             for key in ("outcomes", "returns", "lengths"):
                 data.pop(key)

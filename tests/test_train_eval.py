@@ -1,0 +1,51 @@
+"""Evaluation reports: Wilson intervals in every output, and ``--failures`` artifacts."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from mapless.runtime.stats import wilson_interval
+from mapless.train.eval_cli import format_table
+from mapless.train.evaluate import EvalResult
+from mapless.train.ppo import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_TIMEOUT
+
+
+def test_wilson_reference_values() -> None:
+    # Closed form (Wilson 1927), figures worked by hand to 5 decimals (z = 1.96).
+    assert wilson_interval(20, 20) == pytest.approx((0.83887, 1.0), abs=1e-5)
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 0.27753), abs=1e-5)
+    assert wilson_interval(5, 10) == pytest.approx((0.23659, 0.76341), abs=1e-5)
+    assert wilson_interval(190, 200) == pytest.approx((0.91042, 0.97262), abs=1e-5)
+    with pytest.raises(ValueError, match="at least one trial"):
+        wilson_interval(0, 0)
+    with pytest.raises(ValueError, match="successes"):
+        wilson_interval(11, 10)
+
+
+@given(st.integers(1, 5000), st.data())
+def test_wilson_contains_the_rate_and_narrows(trials: int, data: st.DataObject) -> None:
+    k = data.draw(st.integers(0, trials))
+    low, high = wilson_interval(k, trials)
+    assert 0.0 <= low <= k / trials <= high <= 1.0
+    wider_low, wider_high = wilson_interval(k, trials, z=2.58)  # 99% contains 95%
+    assert wider_low <= low and high <= wider_high
+    more_low, more_high = wilson_interval(4 * k, 4 * trials)  # 4x the data: narrower
+    assert more_high - more_low < high - low
+
+
+def test_eval_result_reports_intervals_and_table() -> None:
+    outcomes = [OUTCOME_GOAL] * 18 + [OUTCOME_COLLISION] + [OUTCOME_TIMEOUT]
+    result = EvalResult.from_episodes(outcomes, [1.0] * 20, [10] * 20, seed=0, scenario="x")
+    data = result.to_dict(per_episode=False)
+    assert (data["success_ci95_low"], data["success_ci95_high"]) == wilson_interval(18, 20)
+    assert (data["collision_ci95_low"], data["collision_ci95_high"]) == wilson_interval(1, 20)
+    assert data["success_rate"] == 0.9 and data["collision_rate"] == 0.05
+    table = format_table({"x": data}, "title")
+    low, high = wilson_interval(18, 20)
+    assert f"[{100 * low:4.1f}, {100 * high:5.1f}]" in table and "90.0%" in table
+    assert "collision [95% CI]" in table and "5.0%" in table
+    assert math.isclose(data["timeout_rate"], 0.05)
