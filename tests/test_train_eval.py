@@ -2,15 +2,25 @@
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
+from pathlib import Path
 
 import pytest
+import torch
 from hypothesis import given
 from hypothesis import strategies as st
+from PIL import Image
 
 from mapless.runtime.stats import wilson_interval
+from mapless.train import eval_cli
+from mapless.train.checkpoint import save_checkpoint
+from mapless.train.errors import TrainError
 from mapless.train.eval_cli import format_table
 from mapless.train.evaluate import EvalResult
+from mapless.train.failures import GIF_MAX_FRAMES
+from mapless.train.models import ActorCritic, ModelConfig
 from mapless.train.ppo import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_TIMEOUT
 
 
@@ -49,3 +59,43 @@ def test_eval_result_reports_intervals_and_table() -> None:
     assert f"[{100 * low:4.1f}, {100 * high:5.1f}]" in table and "90.0%" in table
     assert "collision [95% CI]" in table and "5.0%" in table
     assert math.isclose(data["timeout_rate"], 0.05)
+
+
+def _forward_checkpoint(path: Path) -> Path:
+    """A checkpoint whose deterministic policy drives straight ahead at full speed."""
+    model = ActorCritic(ModelConfig(arch="vanilla"))
+    last = [m for m in model.actor.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.fill_(3.0)
+    return save_checkpoint(path, model)
+
+
+def test_eval_failures_writes_pictures_and_index(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    policy = _forward_checkpoint(tmp_path / "forward.pt")
+    parser = argparse.ArgumentParser()
+    eval_cli.configure(parser)
+    out, failures = tmp_path / "eval.json", tmp_path / "failures"
+    argv = [str(policy), "--scenario", "paper", "--episodes", "3", "--seed", "11"]
+    argv += ["--failures", str(failures), "--gif", "--out", str(out)]
+    assert eval_cli.run(parser.parse_args(argv)) == 0
+    report = json.loads(out.read_text())
+    index = json.loads((failures / "index.json").read_text())
+    failed = round(3 * (1.0 - report["success_rate"]))
+    assert failed >= 2 and len(index["failures"]) == failed  # driving blind mostly hits walls
+    assert report["collision_rate"] > 0 and "outcomes" not in report  # per-episode lists dropped
+    assert sum(c["episodes"] for c in report["failures"]["counts"]) == failed
+    for entry in index["failures"]:
+        assert entry["outcome"] in ("collision", "timeout") and entry["replay_matches"], entry
+        assert entry["seed"] == 11 + entry["episode"] and len(entry["sectors_m"]) == 9
+        png = Image.open(failures / entry["png"])
+        assert png.format == "PNG" and png.size[0] > png.size[1]  # the frame plus the panel
+        gif = Image.open(failures / entry["gif"])
+        assert gif.format == "GIF" and gif.n_frames == min(entry["steps"] + 1, GIF_MAX_FRAMES)
+        if entry["outcome"] == "collision":
+            assert min(entry["sectors_m"]) < 0.5  # at the failure, something is close
+    assert "collision [95% CI]" in capsys.readouterr().out
+    with pytest.raises(TrainError, match="--gif needs --failures"):
+        eval_cli.run(parser.parse_args([str(policy), "--scenario", "paper", "--gif"]))

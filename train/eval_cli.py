@@ -37,15 +37,39 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--reward", default="shaped", help="simulator reward the returns are in (default shaped)"
     )
     parser.add_argument("--out", metavar="FILE", help="write the figures as JSON")
+    add_failure_arguments(parser)
+
+
+def add_failure_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--failures",
+        metavar="DIR",
+        help="draw every failed episode (PNG: layout, path, LiDAR sectors, outcome) and write "
+        "DIR/index.json",
+    )
+    parser.add_argument(
+        "--gif", action="store_true", help="with --failures: also a GIF of each failed episode"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     from mapless.train.envs import heldout_env_kwargs, make_vec_env
     from mapless.train.errors import TrainError
-    from mapless.train.evaluate import evaluate, heldout_evaluation, heldout_seed, load_policy
+    from mapless.train.evaluate import (
+        Place,
+        evaluate,
+        heldout_evaluation,
+        heldout_places,
+        heldout_seed,
+        load_policy,
+    )
 
     if args.episodes < 1:
         raise TrainError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.gif and not args.failures:
+        raise TrainError("--gif needs --failures DIR")
+    if args.failures and args.scenario == "toy":
+        raise TrainError("--failures draws simulator episodes; the toy env has no pictures")
     policy, meta = load_policy(args.policy)
     seed = heldout_seed() if args.seed is None else args.seed
     report: dict[str, Any]
@@ -59,7 +83,9 @@ def run(args: argparse.Namespace) -> int:
             seed=seed,
             batch=args.batch,
             env_kwargs={"reward": args.reward},
+            per_episode=bool(args.failures),
         )
+        places = heldout_places("procedural", args.map_episodes > 0, {"reward": args.reward})
     else:
         if args.map is not None:
             if not Path(args.map).is_file():
@@ -69,14 +95,20 @@ def run(args: argparse.Namespace) -> int:
             )
             map_path = Path(args.map)
             name = map_path.stem if map_path.stem != "map" else map_path.parent.name
+            place = Place(name, "map", {"map_yaml": args.map, "reward": args.reward}, True)
         else:
             name = args.scenario
             kwargs = {} if name == "toy" else {"reward": args.reward, **heldout_env_kwargs(name)}
             env = make_vec_env(name, min(args.batch, args.episodes), seed, **kwargs)
-        result = evaluate(env, policy, args.episodes, seed, name).to_dict(per_episode=False)
+            place = Place(name, name, kwargs)
+        result = evaluate(env, policy, args.episodes, seed, name).to_dict(per_episode=True)
         env.close()
         report = {**result, "results": {name: result}}
+        places = [place]
     report["policy"] = meta
+    if args.failures:
+        report["failures"] = _draw_failures(policy, report, places, seed, args)
+    _drop_per_episode(report)
     text = json.dumps(report, indent=2, sort_keys=True)
     if args.out:
         out = Path(args.out)
@@ -84,6 +116,23 @@ def run(args: argparse.Namespace) -> int:
         out.write_text(text + "\n")
     print(format_table(report["results"], f"policy {meta['path']} ({meta['kind']}), seed {seed}"))
     return 0
+
+
+def _drop_per_episode(report: dict[str, Any]) -> None:
+    for r in [report, *report["results"].values()]:
+        for key in ("outcomes", "returns", "lengths"):
+            r.pop(key, None)
+
+
+def _draw_failures(
+    policy: Any, report: dict[str, Any], places: list[Any], seed: int, args: argparse.Namespace
+) -> dict[str, Any]:
+    """``--failures``: draw the failed episodes; returns the JSON's ``failures`` summary."""
+    from mapless.train.failures import write_failures
+
+    runs = [(p, report["results"][p.name]["outcomes"], seed) for p in places]
+    index = write_failures(policy, runs, args.failures, gif=args.gif)
+    return {"dir": str(args.failures), "index": "index.json", "counts": index["counts"]}
 
 
 def format_table(results: dict[str, dict[str, Any]], title: str) -> str:

@@ -220,6 +220,36 @@ def shared_maps() -> dict[str, Path]:
     return {name: path for name, path in candidates.items() if path.is_file()}
 
 
+@dataclass(frozen=True)
+class Place:
+    """Where a set of episodes is evaluated: a report name and how to build its simulator."""
+
+    name: str
+    scenario: str
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    is_map: bool = False
+
+
+def heldout_places(
+    scenario: str,
+    maps: bool = True,
+    env_kwargs: dict[str, Any] | None = None,
+) -> list[Place]:
+    """The places of the held-out evaluation: the procedural test split (and the training
+    scenario, when it is not procedural), then each shared map (``map:<name>``)."""
+    from mapless.train.envs import TOY, heldout_env_kwargs
+
+    names = [TOY] if scenario == TOY else ["procedural"]
+    if scenario not in names:
+        names.append(scenario)
+    places = [Place(n, n, {**(env_kwargs or {}), **heldout_env_kwargs(n)}) for n in names]
+    if maps and scenario != TOY:
+        for name, path in shared_maps().items():
+            kwargs = {**(env_kwargs or {}), "map_yaml": str(path)}
+            places.append(Place(f"map:{name}", "map", kwargs, is_map=True))
+    return places
+
+
 def heldout_evaluation(
     policy: Policy,
     scenario: str,
@@ -229,33 +259,25 @@ def heldout_evaluation(
     seed: int | None = None,
     batch: int = 50,
     env_kwargs: dict[str, Any] | None = None,
+    per_episode: bool = False,
 ) -> dict[str, Any]:
     """The final evaluation: ``episodes`` held-out procedural episodes (and the training
-    scenario's, when it is not procedural), plus ``map_episodes`` in each shared map."""
-    from mapless.train.envs import TOY, heldout_env_kwargs, make_vec_env
+    scenario's, when it is not procedural), plus ``map_episodes`` in each shared map
+    (see :func:`heldout_places`); ``per_episode`` keeps each episode's outcome, return and
+    length in the results."""
+    from mapless.train.envs import make_vec_env
 
     if seed is None:
         seed = heldout_seed()
-    names = [TOY] if scenario == TOY else ["procedural"]
-    if scenario not in names:
-        names.append(scenario)
     results: dict[str, Any] = {}
-    for name in names:
-        kwargs = {**(env_kwargs or {}), **heldout_env_kwargs(name)}
-        env = make_vec_env(name, min(batch, episodes), seed, **kwargs)
-        results[name] = evaluate(env, policy, episodes, seed, name).to_dict(per_episode=False)
+    for place in heldout_places(scenario, maps, env_kwargs):
+        n = map_episodes if place.is_map else episodes
+        env = make_vec_env(place.scenario, min(batch, n), seed, **place.env_kwargs)
+        label = place.name.removeprefix("map:")
+        result = evaluate(env, policy, n, seed, label)
+        results[place.name] = result.to_dict(per_episode=per_episode)
         env.close()
-        log.info("held-out %s: %s", name, results[name])
-    if maps and scenario != TOY:
-        for name, path in shared_maps().items():
-            env = make_vec_env(
-                "map", min(batch, map_episodes), seed, map_yaml=path, **(env_kwargs or {})
-            )
-            results[f"map:{name}"] = evaluate(env, policy, map_episodes, seed, name).to_dict(
-                per_episode=False
-            )
-            env.close()
-            log.info("held-out map %s: %s", name, results[f"map:{name}"])
+        log.info("held-out %s: %s", place.name, results[place.name])
     return {"seed": seed, "episodes": episodes, "map_episodes": map_episodes, "results": results}
 
 
@@ -277,9 +299,11 @@ def write_json(data: dict[str, Any], path: str | Path) -> Path:
 
 __all__ = [
     "EvalResult",
+    "Place",
     "Policy",
     "evaluate",
     "heldout_evaluation",
+    "heldout_places",
     "heldout_seed",
     "load_policy",
     "run_episodes",
