@@ -110,7 +110,22 @@ GENERIC_180 = SensorConfig(
     rate_hz=10.0,
 )
 
-SENSOR_PROFILES: dict[str, SensorConfig] = {s.name: s for s in (LDS01, LDS01_FRONTAL, GENERIC_180)}
+#: The paper's sensor (Slavova & Hristov 2025): "Lidar readings across 30 dimensions", equally
+#: sampled over the frontal 180° (−90°..+90°, both ends included, 180/29 ≈ 6.2° apart), with
+#: the LDS-01's range limits and rate. Every 20° sector gets 3 or 4 beams.
+PAPER30 = SensorConfig(
+    name="paper30",
+    n_beams=30,
+    angle_min_rad=-math.pi / 2,
+    angle_increment_rad=math.pi / 29,
+    range_min_m=0.12,
+    range_max_m=3.5,
+    rate_hz=5.0,
+)
+
+SENSOR_PROFILES: dict[str, SensorConfig] = {
+    s.name: s for s in (LDS01, LDS01_FRONTAL, GENERIC_180, PAPER30)
+}
 
 
 def get_sensor(sensor: str | SensorConfig | dict[str, Any]) -> SensorConfig:

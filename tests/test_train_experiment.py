@@ -84,6 +84,15 @@ def test_table_figures_and_results_md(tmp_path: Path) -> None:
     text = docs.read_text()
     assert text.count(BEGIN) == 1 and text.count(END) == 1 and "keep me" in text
     assert "../figs/fig5_reward.png" in text
+    # another sensor's experiment gets its own section; the default one stays
+    paper30 = experiment.results_section(runs, figs, docs.parent, {**settings, "sensor": "paper30"})
+    begin30, end30 = experiment.section_markers("paper30")
+    assert paper30.startswith(begin30) and "`paper30`" in paper30
+    update_results_md(docs, paper30, "paper30")
+    update_results_md(docs, paper30, "paper30")
+    text = docs.read_text()
+    assert text.count(BEGIN) == 1 and text.count(begin30) == 1 and text.count(end30) == 1
+    assert text.index(END) < text.index(begin30) and "keep me" in text
 
 
 def test_eval_cli_and_bench_on_toy(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -37,6 +37,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--reward", default="shaped", help="simulator reward the returns are in (default shaped)"
     )
     parser.add_argument("--out", metavar="FILE", help="write the figures as JSON")
+    parser.add_argument(
+        "--sensor",
+        help="simulated LiDAR profile (default: the simulator's lds01; paper30: the paper's "
+        "30 beams over the frontal 180°)",
+    )
     add_failure_arguments(parser)
 
 
@@ -82,23 +87,23 @@ def run(args: argparse.Namespace) -> int:
             map_episodes=max(args.map_episodes, 1),
             seed=seed,
             batch=args.batch,
-            env_kwargs={"reward": args.reward},
+            env_kwargs=_sim_options(args),
             per_episode=bool(args.failures),
         )
-        places = heldout_places("procedural", args.map_episodes > 0, {"reward": args.reward})
+        places = heldout_places("procedural", args.map_episodes > 0, _sim_options(args))
     else:
         if args.map is not None:
             if not Path(args.map).is_file():
                 raise TrainError(f"--map {args.map}: no such file (expected a map_server YAML)")
             env = make_vec_env(
-                "map", min(args.batch, args.episodes), seed, map_yaml=args.map, reward=args.reward
+                "map", min(args.batch, args.episodes), seed, map_yaml=args.map, **_sim_options(args)
             )
             map_path = Path(args.map)
             name = map_path.stem if map_path.stem != "map" else map_path.parent.name
-            place = Place(name, "map", {"map_yaml": args.map, "reward": args.reward}, True)
+            place = Place(name, "map", {"map_yaml": args.map, **_sim_options(args)}, True)
         else:
             name = args.scenario
-            kwargs = {} if name == "toy" else {"reward": args.reward, **heldout_env_kwargs(name)}
+            kwargs = {} if name == "toy" else {**_sim_options(args), **heldout_env_kwargs(name)}
             env = make_vec_env(name, min(args.batch, args.episodes), seed, **kwargs)
             place = Place(name, name, kwargs)
         result = evaluate(env, policy, args.episodes, seed, name).to_dict(per_episode=True)
@@ -106,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
         report = {**result, "results": {name: result}}
         places = [place]
     report["policy"] = meta
+    report["sensor"] = args.sensor or "lds01"
     if args.failures:
         report["failures"] = _draw_failures(policy, report, places, seed, args)
     _drop_per_episode(report)
@@ -116,6 +122,14 @@ def run(args: argparse.Namespace) -> int:
         out.write_text(text + "\n")
     print(format_table(report["results"], f"policy {meta['path']} ({meta['kind']}), seed {seed}"))
     return 0
+
+
+def _sim_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Simulator options of the evaluated envs: the reward, and the sensor when given."""
+    options: dict[str, Any] = {"reward": args.reward}
+    if getattr(args, "sensor", None):
+        options["sensor"] = args.sensor
+    return options
 
 
 def _drop_per_episode(report: dict[str, Any]) -> None:
