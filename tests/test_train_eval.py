@@ -19,7 +19,7 @@ from mapless.train.checkpoint import save_checkpoint
 from mapless.train.errors import TrainError
 from mapless.train.eval_cli import format_table
 from mapless.train.evaluate import EvalResult
-from mapless.train.failures import GIF_MAX_FRAMES
+from mapless.train.failures import CATEGORIES, GIF_MAX_FRAMES, failure_category
 from mapless.train.models import ActorCritic, ModelConfig
 from mapless.train.ppo import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_TIMEOUT
 
@@ -94,8 +94,18 @@ def test_eval_failures_writes_pictures_and_index(
         assert png.format == "PNG" and png.size[0] > png.size[1]  # the frame plus the panel
         gif = Image.open(failures / entry["gif"])
         assert gif.format == "GIF" and gif.n_frames == min(entry["steps"] + 1, GIF_MAX_FRAMES)
-        if entry["outcome"] == "collision":
-            assert min(entry["sectors_m"]) < 0.5  # at the failure, something is close
+        assert entry["category"] in CATEGORIES and entry["category"].startswith(entry["outcome"])
+        if entry["category"] == "collision_seen_ahead":
+            assert min(entry["sectors_m"]) < 0.3
+    assert any(e["category"] == "collision_seen_ahead" for e in index["failures"])
     assert "collision [95% CI]" in capsys.readouterr().out
     with pytest.raises(TrainError, match="--gif needs --failures"):
         eval_cli.run(parser.parse_args([str(policy), "--scenario", "paper", "--gif"]))
+
+
+def test_failure_categories() -> None:
+    assert failure_category("collision", 3, [2.0] * 9, 3.0) == "collision_at_start"
+    assert failure_category("collision", 40, [2.0] * 8 + [0.1], 3.0) == "collision_seen_ahead"
+    assert failure_category("collision", 40, [0.6] * 9, 3.0) == "collision_unseen"
+    assert failure_category("timeout", 300, [0.6] * 9, 0.8) == "timeout_near_goal"
+    assert failure_category("timeout", 300, [0.6] * 9, 2.5) == "timeout_stuck"

@@ -11,7 +11,8 @@ the same trajectory for the same seed and actions). The replay writes:
 * ``<place>/ep<i>_<outcome>.gif`` with ``gif=True``: the whole episode;
 * ``index.json``: one entry per failed episode (place, episode, seed, outcome, steps, final
   pose, goal, files; ``sectors_m``: the nine sector distances the policy saw when it chose its
-  last action, ``sectors_after_m``: those after the failing step) and the counts per outcome.
+  last action, ``sectors_after_m``: those after the failing step; ``category``, one of
+  :data:`CATEGORIES`) and the counts per place, outcome and category.
 
 The policy runs on single observations in the replay, the evaluation ran batches; a float
 difference in the policy's arithmetic can in rare cases change an episode, so each entry also
@@ -39,6 +40,28 @@ OUTCOME_LABELS = {OUTCOME_GOAL: "goal", OUTCOME_COLLISION: "collision", OUTCOME_
 GIF_MAX_FRAMES = 120
 PANEL_W = 220
 OUTCOME_COLOR = {"collision": (200, 30, 30), "timeout": (200, 130, 0), "goal": (20, 140, 50)}
+
+
+#: Failure categories (``category`` in index.json): what a user fixes differs for each.
+CATEGORIES = (
+    "collision_at_start",  # within EARLY_STEPS of the start: a start pose next to something
+    "collision_seen_ahead",  # a sector read < NEAR_M before the last step: the policy saw it
+    "collision_unseen",  # no sector that close: contact beside or behind the frontal 180°
+    "timeout_near_goal",  # ended within NEAR_GOAL_M of the goal
+    "timeout_stuck",  # ended farther away: trapped (dead end, goal behind a wall, oscillation)
+)
+EARLY_STEPS, NEAR_M, NEAR_GOAL_M = 5, 0.3, 1.0
+
+
+def failure_category(
+    outcome: str, steps: int, sectors_m: list[float], goal_distance_m: float
+) -> str:
+    """The category of one failed episode (see :data:`CATEGORIES`)."""
+    if outcome == "collision":
+        if steps <= EARLY_STEPS:
+            return "collision_at_start"
+        return "collision_seen_ahead" if min(sectors_m) < NEAR_M else "collision_unseen"
+    return "timeout_near_goal" if goal_distance_m <= NEAR_GOAL_M else "timeout_stuck"
 
 
 def _label(outcome: int) -> str:
@@ -187,6 +210,12 @@ def write_failures(
                 "outcome": outcome,
                 **facts,
                 "replay_matches": facts["replayed_outcome"] == outcome,
+                "category": failure_category(
+                    outcome,
+                    facts["steps"],
+                    facts["sectors_m"],
+                    float(np.hypot(*np.subtract(facts["final_pose"][:2], facts["goal"]))),
+                ),
                 "png": str(png.relative_to(root)),
             }
             if gif:
@@ -213,4 +242,4 @@ def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
 
 
-__all__ = ["replay_episode", "write_failures"]
+__all__ = ["CATEGORIES", "failure_category", "replay_episode", "write_failures"]
