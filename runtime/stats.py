@@ -1,15 +1,19 @@
-"""Percentile summaries: the one helper behind every latency and timing figure.
+"""Report statistics, one home: percentile summaries (every latency and timing figure) and the
+Wilson score interval of a rate (every success and collision rate).
 
-numpy only, so the runtime (replay summaries) and the benchmarks share it::
+numpy only, so the runtime (replay summaries), the simulator, training and the benchmarks share
+it::
 
     percentiles(samples_ns, (50, 99, 99.9), scale=1e-3)
     # {"n": 3, "mean": ..., "p50": ..., "p99": ..., "p99_9": ..., "max": ...}
+    wilson_interval(19, 20)  # (0.764..., 0.991...)
 
 Percentiles use numpy's default (linear interpolation between closest ranks).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -63,4 +67,36 @@ def empty_percentiles(quantiles: Sequence[float] = DEFAULT_QUANTILES) -> dict[st
     return {"n": 0, "mean": None, **dict.fromkeys(keys), "max": None}
 
 
-__all__ = ["DEFAULT_QUANTILES", "empty_percentiles", "percentile_key", "percentiles"]
+#: Two-sided 95% normal quantile (``scipy.stats.norm.ppf(0.975)``).
+Z_95 = 1.959963984540054
+
+
+def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float]:
+    """The Wilson score interval ``(low, high)`` of a binomial rate ``successes / trials``.
+
+    Unlike the normal approximation it stays inside [0, 1] and is not degenerate at 0 or
+    ``trials`` successes (20 of 20 gives about (0.839, 1.0)). ``z`` = 1.96 gives 95%.
+    """
+    if trials < 1:
+        raise ValueError(f"a rate needs at least one trial, got {trials}")
+    if not 0 <= successes <= trials:
+        raise ValueError(f"successes must be in [0, {trials}], got {successes}")
+    p = successes / trials
+    z2 = z * z
+    denom = 1.0 + z2 / trials
+    center = (p + z2 / (2 * trials)) / denom
+    half = z / denom * math.sqrt(p * (1.0 - p) / trials + z2 / (4 * trials * trials))
+    # Exact at the ends (0 successes: low is 0; all: high is 1), not rounding residue.
+    low = 0.0 if successes == 0 else max(0.0, center - half)
+    high = 1.0 if successes == trials else min(1.0, center + half)
+    return low, high
+
+
+__all__ = [
+    "DEFAULT_QUANTILES",
+    "Z_95",
+    "empty_percentiles",
+    "percentile_key",
+    "percentiles",
+    "wilson_interval",
+]

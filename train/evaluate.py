@@ -23,6 +23,7 @@ import torch
 
 from mapless.runtime.contract import Contract
 from mapless.runtime.data import SHARED_MAPS, existing_shared
+from mapless.runtime.stats import wilson_interval
 from mapless.sim.outcomes import Outcome
 from mapless.train.errors import TrainError
 from mapless.train.models import ActorCritic
@@ -37,7 +38,11 @@ MAX_EVAL_STEPS = 100_000
 
 @dataclass
 class EvalResult:
-    """Figures of one evaluation (rates are fractions of ``episodes``)."""
+    """Figures of one evaluation (rates are fractions of ``episodes``).
+
+    :meth:`to_dict` adds the 95% Wilson intervals of the success and collision rates
+    (``success_ci95_low`` ... ``collision_ci95_high``), so every report carries its spread.
+    """
 
     episodes: int
     success_rate: float
@@ -51,8 +56,20 @@ class EvalResult:
     returns: list[float] = field(default_factory=list)
     lengths: list[int] = field(default_factory=list)
 
+    def rate_interval(self, rate: float) -> tuple[float, float]:
+        """95% Wilson interval of one of the rates (a fraction of ``episodes``)."""
+        return wilson_interval(round(rate * self.episodes), self.episodes)
+
+    def intervals(self) -> dict[str, float]:
+        """``success_ci95_low/high`` and ``collision_ci95_low/high`` (95% Wilson)."""
+        out: dict[str, float] = {}
+        for name in ("success", "collision"):
+            low, high = self.rate_interval(float(getattr(self, f"{name}_rate")))
+            out[f"{name}_ci95_low"], out[f"{name}_ci95_high"] = low, high
+        return out
+
     def to_dict(self, per_episode: bool = True) -> dict[str, Any]:
-        data = asdict(self)
+        data = {**asdict(self), **self.intervals()}
         if not per_episode:
             for key in ("outcomes", "returns", "lengths"):
                 data.pop(key)
@@ -199,6 +216,36 @@ def shared_maps() -> dict[str, Path]:
     return existing_shared(SHARED_MAPS)
 
 
+@dataclass(frozen=True)
+class Place:
+    """Where a set of episodes is evaluated: a report name and how to build its simulator."""
+
+    name: str
+    scenario: str
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    is_map: bool = False
+
+
+def heldout_places(
+    scenario: str,
+    maps: bool = True,
+    env_kwargs: dict[str, Any] | None = None,
+) -> list[Place]:
+    """The places of the held-out evaluation: the procedural test split (and the training
+    scenario, when it is not procedural), then each shared map (``map:<name>``)."""
+    from mapless.train.envs import TOY, heldout_env_kwargs
+
+    names = [TOY] if scenario == TOY else ["procedural"]
+    if scenario not in names:
+        names.append(scenario)
+    places = [Place(n, n, {**(env_kwargs or {}), **heldout_env_kwargs(n)}) for n in names]
+    if maps and scenario != TOY:
+        for name, path in shared_maps().items():
+            kwargs = {**(env_kwargs or {}), "map_yaml": str(path)}
+            places.append(Place(f"map:{name}", "map", kwargs, is_map=True))
+    return places
+
+
 def heldout_evaluation(
     policy: Policy,
     scenario: str,
@@ -208,33 +255,25 @@ def heldout_evaluation(
     seed: int | None = None,
     batch: int = 50,
     env_kwargs: dict[str, Any] | None = None,
+    per_episode: bool = False,
 ) -> dict[str, Any]:
     """The final evaluation: ``episodes`` held-out procedural episodes (and the training
-    scenario's, when it is not procedural), plus ``map_episodes`` in each shared map."""
-    from mapless.train.envs import TOY, heldout_env_kwargs, make_vec_env
+    scenario's, when it is not procedural), plus ``map_episodes`` in each shared map
+    (see :func:`heldout_places`); ``per_episode`` keeps each episode's outcome, return and
+    length in the results."""
+    from mapless.train.envs import make_vec_env
 
     if seed is None:
         seed = heldout_seed()
-    names = [TOY] if scenario == TOY else ["procedural"]
-    if scenario not in names:
-        names.append(scenario)
     results: dict[str, Any] = {}
-    for name in names:
-        kwargs = {**(env_kwargs or {}), **heldout_env_kwargs(name)}
-        env = make_vec_env(name, min(batch, episodes), seed, **kwargs)
-        results[name] = evaluate(env, policy, episodes, seed, name).to_dict(per_episode=False)
+    for place in heldout_places(scenario, maps, env_kwargs):
+        n = map_episodes if place.is_map else episodes
+        env = make_vec_env(place.scenario, min(batch, n), seed, **place.env_kwargs)
+        label = place.name.removeprefix("map:")
+        result = evaluate(env, policy, n, seed, label)
+        results[place.name] = result.to_dict(per_episode=per_episode)
         env.close()
-        log.info("held-out %s: %s", name, results[name])
-    if maps and scenario != TOY:
-        for name, path in shared_maps().items():
-            env = make_vec_env(
-                "map", min(batch, map_episodes), seed, map_yaml=path, **(env_kwargs or {})
-            )
-            results[f"map:{name}"] = evaluate(env, policy, map_episodes, seed, name).to_dict(
-                per_episode=False
-            )
-            env.close()
-            log.info("held-out map %s: %s", name, results[f"map:{name}"])
+        log.info("held-out %s: %s", place.name, results[place.name])
     return {"seed": seed, "episodes": episodes, "map_episodes": map_episodes, "results": results}
 
 
@@ -257,9 +296,11 @@ def write_json(data: dict[str, Any], path: str | Path) -> Path:
 __all__ = [
     "CheckpointPolicy",
     "EvalResult",
+    "Place",
     "Policy",
     "evaluate",
     "heldout_evaluation",
+    "heldout_places",
     "heldout_seed",
     "run_episodes",
     "torch_policy",
