@@ -21,12 +21,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--resume", action="store_true", help="continue the run in --run-dir from its last.pt"
     )
+    parser.add_argument(
+        "--rollout-workers",
+        type=int,
+        default=0,
+        metavar="N",
+        help="collect experience on N Ray actors (needs --ray; docs/cluster.md)",
+    )
+    from mapless.train.distributed.cluster import add_ray_argument
+
+    add_ray_argument(parser, "the rollouts (with --rollout-workers)")
     add_config_arguments(parser)
 
 
-def run(args: argparse.Namespace) -> int:
-    from mapless.train.trainer import train
-
+def config_from_cli(args: argparse.Namespace) -> TrainConfig:
+    """The run's config: ``--config`` (or, with ``--resume``, the run dir's config.json)
+    with the given options on top."""
     base = TrainConfig.load(args.config) if args.config else None
     if args.resume and base is None and args.run_dir:
         from pathlib import Path
@@ -34,11 +44,21 @@ def run(args: argparse.Namespace) -> int:
         saved = Path(args.run_dir) / "config.json"
         if saved.exists():
             base = TrainConfig.load(saved)
-    options = argparse.Namespace(
-        **{k: v for k, v in vars(args).items() if k not in ("config", "resume", "command")}
-    )
-    config = config_from_args(options, base)
-    result = train(config, resume=args.resume)
+    skip = ("config", "resume", "command", "rollout_workers", "ray", "verbose")
+    options = argparse.Namespace(**{k: v for k, v in vars(args).items() if k not in skip})
+    return config_from_args(options, base)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mapless.train.trainer import train
+
+    config = config_from_cli(args)
+    if args.rollout_workers or args.ray is not None:
+        from mapless.train.distributed.rollouts import train_distributed
+
+        result = train_distributed(config, args.rollout_workers, args.ray, resume=args.resume)
+    else:
+        result = train(config, resume=args.resume)
     summary = {
         "run_dir": result.run_dir,
         "stopped": result.stopped,

@@ -422,11 +422,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--report-only", action="store_true", help="do not train; rebuild the report from runs"
     )
+    from mapless.train.distributed.cluster import add_ray_argument
+
+    add_ray_argument(parser, "each (arch, seed) as a Ray Tune trial")
 
 
 def run(args: argparse.Namespace) -> int:
     out = Path(args.out_dir)
-    if not args.report_only:
+    if not args.report_only and getattr(args, "ray", None) is not None:
+        from mapless.train.distributed.experiment import run_matrix_ray
+
+        run_matrix_ray(args)
+    elif not args.report_only:
         run_matrix(args)
     runs = []
     for arch in args.archs:
