@@ -17,8 +17,8 @@ import logging
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -327,7 +327,7 @@ class Trainer:
 
     def collect(self) -> int:
         """Fill ``self.buffer`` with one rollout; returns the env steps collected."""
-        return collect_rollout(self.env, self.model, self.rollout, self.buffer)
+        return int(collect_rollout(self.env, self.model, self.rollout, self.buffer))
 
     def run(self) -> TrainResult:
         config, p = self.config, self.progress
