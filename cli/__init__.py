@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "contract": ("mapless.runtime.contract_cli", "print the contract, or sectors of a bag"),
     "sim": ("mapless.sim.cli", "roll out a policy in the simulator and write a PNG or GIF"),
     "train": ("mapless.train.cli", "train a PPO policy"),
+    "sweep": ("mapless.train.distributed.sweep", "hyperparameter sweep on Ray Tune"),
     "eval": ("mapless.train.eval_cli", "evaluate a checkpoint or ONNX policy"),
     "experiment": ("mapless.train.experiment", "reproduce the paper's experiment"),
     "export": ("mapless.export.cli", "export a checkpoint to ONNX and verify it"),

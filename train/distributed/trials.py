@@ -106,11 +106,12 @@ def run_trial(config: dict[str, Any]) -> None:
         )
 
     def on_eval(trainer: Trainer, row: dict[str, Any]) -> None:
-        metrics = {
+        metrics: dict[str, Any] = {
             k: v for k, v in row.items() if isinstance(v, int | float) and not isinstance(v, bool)
         }
         metrics["test_success"] = float(row["success_rate"])
         metrics["node_id"] = attempt["node_id"]
+        metrics["run_dir"] = str(run_dir)
         if heldout_env is not None:
             trainer.model.eval()
             try:
@@ -150,6 +151,7 @@ def run_tuner(
     max_concurrent: int = 0,
     max_failures: int = 3,
     cpus_per_trial: float = 1.0,
+    search_seed: int | None = None,
     verbose: int = 1,
 ) -> Any:
     """Run :func:`run_trial` over ``param_space`` with Tune; returns the ``ResultGrid``.
@@ -158,6 +160,7 @@ def run_tuner(
     checkpoint (see the module docstring). Tune's status table is the terminal progress.
     """
     from ray import tune
+    from ray.tune.search import BasicVariantGenerator
 
     tuner = tune.Tuner(
         tune.with_resources(run_trial, {"cpu": cpus_per_trial}),
@@ -165,6 +168,7 @@ def run_tuner(
         tune_config=tune.TuneConfig(
             num_samples=num_samples,
             scheduler=scheduler,
+            search_alg=BasicVariantGenerator(random_state=search_seed),
             max_concurrent_trials=max_concurrent or None,
             reuse_actors=False,
         ),
