@@ -35,45 +35,52 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--reward", default="shaped", help="simulator reward the returns are in (default shaped)"
     )
     parser.add_argument("--out", metavar="FILE", help="write the figures as JSON")
+    from mapless.train.distributed.cluster import add_ray_argument
+
+    add_ray_argument(parser, "the episodes, sharded over Ray tasks")
 
 
 def run(args: argparse.Namespace) -> int:
-    from mapless.train.envs import heldout_env_kwargs, make_vec_env
+    from mapless.train.distributed.evaluation import evaluator_for
+    from mapless.train.envs import heldout_env_kwargs
     from mapless.train.errors import TrainError
-    from mapless.train.evaluate import evaluate, heldout_evaluation, heldout_seed, load_policy
+    from mapless.train.evaluate import heldout_evaluation, heldout_seed, load_policy
 
     if args.episodes < 1:
         raise TrainError(f"--episodes must be >= 1, got {args.episodes}")
     policy, meta = load_policy(args.policy)
     seed = heldout_seed() if args.seed is None else args.seed
     report: dict[str, Any]
-    if args.scenario is None and args.map is None:
-        report = heldout_evaluation(
-            policy,
-            "procedural",
-            episodes=args.episodes,
-            maps=args.map_episodes > 0,
-            map_episodes=max(args.map_episodes, 1),
-            seed=seed,
-            batch=args.batch,
-            env_kwargs={"reward": args.reward},
-        )
-    else:
-        if args.map is not None:
-            if not Path(args.map).is_file():
-                raise TrainError(f"--map {args.map}: no such file (expected a map_server YAML)")
-            env = make_vec_env(
-                "map", min(args.batch, args.episodes), seed, map_yaml=args.map, reward=args.reward
+    # --ray: the episodes (and maps) sharded over Ray tasks; the same numbers as here.
+    with evaluator_for(policy, args.policy, args.ray) as evaluator:
+        if args.scenario is None and args.map is None:
+            report = heldout_evaluation(
+                policy,
+                "procedural",
+                episodes=args.episodes,
+                maps=args.map_episodes > 0,
+                map_episodes=max(args.map_episodes, 1),
+                seed=seed,
+                batch=args.batch,
+                env_kwargs={"reward": args.reward},
+                evaluator=evaluator,
             )
-            map_path = Path(args.map)
-            name = map_path.stem if map_path.stem != "map" else map_path.parent.name
         else:
-            name = args.scenario
-            kwargs = {} if name == "toy" else {"reward": args.reward, **heldout_env_kwargs(name)}
-            env = make_vec_env(name, min(args.batch, args.episodes), seed, **kwargs)
-        result = evaluate(env, policy, args.episodes, seed, name).to_dict(per_episode=False)
-        env.close()
-        report = {**result, "results": {name: result}}
+            if args.map is not None:
+                if not Path(args.map).is_file():
+                    raise TrainError(f"--map {args.map}: no such file (expected a map_server YAML)")
+                env_name, kwargs = "map", {"map_yaml": args.map, "reward": args.reward}
+                map_path = Path(args.map)
+                name = map_path.stem if map_path.stem != "map" else map_path.parent.name
+            else:
+                env_name = name = args.scenario
+                kwargs = (
+                    {} if name == "toy" else {"reward": args.reward, **heldout_env_kwargs(name)}
+                )
+            result = evaluator(env_name, kwargs, args.episodes, seed, args.batch, name).to_dict(
+                per_episode=False
+            )
+            report = {**result, "results": {name: result}}
     report["policy"] = meta
     text = json.dumps(report, indent=2, sort_keys=True)
     if args.out:

@@ -147,6 +147,29 @@ def evaluate(env: Any, policy: Policy, episodes: int, seed: int, scenario: str =
     return EvalResult.from_episodes(outcomes, returns, lengths, seed, scenario)
 
 
+#: Evaluates ``episodes`` episodes from ``seed`` of env ``(name, kwargs)`` with ``batch``
+#: parallel envs, labelled ``label``: :func:`local_evaluator` here, or sharded over Ray tasks
+#: (:func:`mapless.train.distributed.evaluation.ray_evaluator`). Same seeds, same numbers.
+EnvEvaluator = Callable[[str, dict[str, Any], int, int, int, str], EvalResult]
+
+
+def local_evaluator(policy: Policy) -> EnvEvaluator:
+    """Evaluate ``policy`` in this process (one vector env of ``min(batch, episodes)``)."""
+
+    def run(
+        name: str, kwargs: dict[str, Any], episodes: int, seed: int, batch: int, label: str
+    ) -> EvalResult:
+        from mapless.train.envs import make_vec_env
+
+        env = make_vec_env(name, min(batch, episodes), seed, **kwargs)
+        try:
+            return evaluate(env, policy, episodes, seed, label)
+        finally:
+            env.close()
+
+    return run
+
+
 def load_policy(
     path: str | Path, contract: Contract | None = None
 ) -> tuple[Policy, dict[str, Any]]:
@@ -212,11 +235,13 @@ def heldout_evaluation(
     seed: int | None = None,
     batch: int = 50,
     env_kwargs: dict[str, Any] | None = None,
+    evaluator: EnvEvaluator | None = None,
 ) -> dict[str, Any]:
     """The final evaluation: ``episodes`` held-out procedural episodes (and the training
     scenario's, when it is not procedural), plus ``map_episodes`` in each shared map."""
-    from mapless.train.envs import TOY, heldout_env_kwargs, make_vec_env
+    from mapless.train.envs import TOY, heldout_env_kwargs
 
+    run = evaluator or local_evaluator(policy)
     if seed is None:
         seed = heldout_seed()
     names = [TOY] if scenario == TOY else ["procedural"]
@@ -225,19 +250,14 @@ def heldout_evaluation(
     results: dict[str, Any] = {}
     for name in names:
         kwargs = {**(env_kwargs or {}), **heldout_env_kwargs(name)}
-        env = make_vec_env(name, min(batch, episodes), seed, **kwargs)
-        results[name] = evaluate(env, policy, episodes, seed, name).to_dict(per_episode=False)
-        env.close()
+        results[name] = run(name, kwargs, episodes, seed, batch, name).to_dict(per_episode=False)
         log.info("held-out %s: %s", name, results[name])
     if maps and scenario != TOY:
         for name, path in shared_maps().items():
-            env = make_vec_env(
-                "map", min(batch, map_episodes), seed, map_yaml=path, **(env_kwargs or {})
-            )
-            results[f"map:{name}"] = evaluate(env, policy, map_episodes, seed, name).to_dict(
+            kwargs = {**(env_kwargs or {}), "map_yaml": str(path)}
+            results[f"map:{name}"] = run("map", kwargs, map_episodes, seed, batch, name).to_dict(
                 per_episode=False
             )
-            env.close()
             log.info("held-out map %s: %s", name, results[f"map:{name}"])
     return {"seed": seed, "episodes": episodes, "map_episodes": map_episodes, "results": results}
 
@@ -259,12 +279,14 @@ def write_json(data: dict[str, Any], path: str | Path) -> Path:
 
 
 __all__ = [
+    "EnvEvaluator",
     "EvalResult",
     "Policy",
     "evaluate",
     "heldout_evaluation",
     "heldout_seed",
     "load_policy",
+    "local_evaluator",
     "run_episodes",
     "torch_policy",
     "write_json",
