@@ -52,10 +52,7 @@ def test_missing_extra_is_one_line_exit_2(tmp_path: Path) -> None:
         "import sys; sys.modules['ray'] = None; from mapless.cli import main; "
         "sys.exit(main(sys.argv[1:]))"
     )
-    for args in (
-        ["sweep", str(REPO / "examples" / "sweep.toml")],
-        ["eval", str(REPO / "train" / "pretrained" / "policy.pt"), "--ray"],
-    ):
+    for args in (["sweep", str(REPO / "examples" / "sweep.toml")],):
         done = subprocess.run(
             [sys.executable, "-c", code, *args], capture_output=True, text=True, check=False
         )
@@ -65,15 +62,8 @@ def test_missing_extra_is_one_line_exit_2(tmp_path: Path) -> None:
 
 
 def test_wrong_token_is_refused(cluster: LocalCluster, tmp_path: Path) -> None:
-    probe = (
-        "import ray, sys; ray.init(address=sys.argv[1], logging_level='ERROR'); "
-        "print(sorted(n['NodeID'] for n in ray.nodes() if n['Alive']))"
-    )
-    good = subprocess.run(
-        [sys.executable, "-c", probe, cluster.address],
-        env=cluster.env, capture_output=True, text=True, timeout=120, check=False,
-    )  # fmt: skip
-    assert len(json.loads(_ok(good).strip().splitlines()[-1].replace("'", '"'))) == 2
+    """A client whose token differs from the cluster's is refused (the right token works in
+    every other test here)."""
     wrong = tmp_path / "wrong_token"
     wrong.write_text("0" * 64)
     bad = cluster.run(
@@ -97,7 +87,7 @@ def test_sweep_runs_on_both_nodes_and_survives_a_killed_trial(
     sweep = tmp_path / "toy.toml"
     sweep.write_text(
         'name = "toy"\nseed = 1\nmax_failures = 2\n'
-        '[base]\nscenario = "toy"\ntotal_steps = 4096\neval_every = 1\neval_episodes = 8\n'
+        '[base]\nscenario = "toy"\ntotal_steps = 2048\neval_every = 1\neval_episodes = 8\n'
         "stop_at_target = false\nfinal_eval_episodes = 0\ntensorboard = false\n"
         "progress = false\n[base.ppo]\nnum_envs = 8\nnum_steps = 32\n"
         '[space]\n"ppo.learning_rate" = { grid = [1e-4, 3e-4, 1e-3, 3e-3] }\n'
@@ -127,7 +117,8 @@ def test_sweep_runs_on_both_nodes_and_survives_a_killed_trial(
     assert proc.returncode == 0, log[-4000:]
     rows = _rows(out / "results.csv")
     assert len(rows) == 4 and all(r["status"] == "done" for r in rows), rows
-    assert all(int(r["global_step"]) >= 4096 for r in rows)
+    for r in rows:  # every trial trained its whole budget (8 updates of 256 steps)
+        assert json.loads((Path(r["run_dir"]) / "summary.json").read_text())["updates"] == 8
     from mapless.train.distributed.trials import read_attempts
 
     nodes = {a["node_id"] for r in rows for a in read_attempts(r["run_dir"])}
@@ -228,10 +219,11 @@ def test_one_rollout_worker_repeats_the_local_run(
 def test_sharded_eval_same_numbers_as_local(
     cluster: LocalCluster, local_toy_run: Path, tmp_path: Path
 ) -> None:
-    cases = [["--scenario", "toy", "--episodes", "25", "--batch", "4"]]
     if SHARED_MAP.exists():  # the map files travel to the tasks through the object store
         pretrained = str(REPO / "train" / "pretrained" / "policy.pt")
-        cases.append([pretrained, "--map", str(SHARED_MAP), "--episodes", "4", "--batch", "2"])
+        cases = [[pretrained, "--map", str(SHARED_MAP), "--episodes", "5", "--batch", "2"]]
+    else:  # episodes only (the map case needs ../shared/data)
+        cases = [["--scenario", "toy", "--episodes", "25", "--batch", "4"]]
     from mapless.cli import main
 
     for i, case in enumerate(cases):

@@ -25,7 +25,7 @@ def run_config(arch: str, seed: int, run_dir: Path, args: argparse.Namespace) ->
     from mapless.train.experiment import run_command
 
     command = run_command(arch, seed, run_dir, args)
-    argv = command[command.index("train") + 1 :]
+    argv = command[next(i for i, a in enumerate(command) if a.startswith("--")) :]
     parser = argparse.ArgumentParser(prog="mapless train")
     train_cli.configure(parser)
     return train_cli.config_from_cli(parser.parse_args(argv))
