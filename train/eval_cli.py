@@ -44,6 +44,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "30 beams over the frontal 180°)",
     )
     add_failure_arguments(parser)
+    from mapless.train.distributed.cluster import add_ray_argument
+
+    add_ray_argument(parser, "the episodes, sharded over Ray tasks")
 
 
 def add_failure_arguments(parser: argparse.ArgumentParser) -> None:
@@ -61,15 +64,10 @@ def add_failure_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "follow_path", False):
         return _run_follow_path(args)
-    from mapless.train.envs import heldout_env_kwargs, make_vec_env
+    from mapless.train.distributed.evaluation import evaluator_for
+    from mapless.train.envs import heldout_env_kwargs
     from mapless.train.errors import TrainError
-    from mapless.train.evaluate import (
-        Place,
-        evaluate,
-        heldout_evaluation,
-        heldout_places,
-        heldout_seed,
-    )
+    from mapless.train.evaluate import Place, heldout_evaluation, heldout_places, heldout_seed
 
     if args.episodes < 1:
         raise TrainError(f"--episodes must be >= 1, got {args.episodes}")
@@ -80,38 +78,38 @@ def run(args: argparse.Namespace) -> int:
     policy, meta = _load(args.policy)
     seed = heldout_seed() if args.seed is None else args.seed
     report: dict[str, Any]
-    if args.scenario is None and args.map is None:
-        report = heldout_evaluation(
-            policy,
-            "procedural",
-            episodes=args.episodes,
-            maps=args.map_episodes > 0,
-            map_episodes=max(args.map_episodes, 1),
-            seed=seed,
-            batch=args.batch,
-            env_kwargs=_sim_options(args),
-            per_episode=bool(args.failures),
-        )
-        places = heldout_places("procedural", args.map_episodes > 0, _sim_options(args))
-    else:
-        if args.map is not None:
-            if not Path(args.map).is_file():
-                raise TrainError(f"--map {args.map}: no such file (expected a map_server YAML)")
-            env = make_vec_env(
-                "map", min(args.batch, args.episodes), seed, map_yaml=args.map, **_sim_options(args)
+    # --ray: the episodes (and maps) sharded over Ray tasks; the same numbers as here.
+    with evaluator_for(policy, args.policy, args.ray) as evaluator:
+        if args.scenario is None and args.map is None:
+            report = heldout_evaluation(
+                policy,
+                "procedural",
+                episodes=args.episodes,
+                maps=args.map_episodes > 0,
+                map_episodes=max(args.map_episodes, 1),
+                seed=seed,
+                batch=args.batch,
+                env_kwargs=_sim_options(args),
+                per_episode=bool(args.failures),
+                evaluator=evaluator,
             )
-            map_path = Path(args.map)
-            name = map_path.stem if map_path.stem != "map" else map_path.parent.name
-            place = Place(name, "map", {"map_yaml": args.map, **_sim_options(args)}, True)
+            places = heldout_places("procedural", args.map_episodes > 0, _sim_options(args))
         else:
-            name = args.scenario
-            kwargs = {} if name == "toy" else {**_sim_options(args), **heldout_env_kwargs(name)}
-            env = make_vec_env(name, min(args.batch, args.episodes), seed, **kwargs)
-            place = Place(name, name, kwargs)
-        result = evaluate(env, policy, args.episodes, seed, name).to_dict(per_episode=True)
-        env.close()
-        report = {**result, "results": {name: result}}
-        places = [place]
+            if args.map is not None:
+                if not Path(args.map).is_file():
+                    raise TrainError(f"--map {args.map}: no such file (expected a map_server YAML)")
+                map_path = Path(args.map)
+                name = map_path.stem if map_path.stem != "map" else map_path.parent.name
+                place = Place(name, "map", {"map_yaml": args.map, **_sim_options(args)}, True)
+            else:
+                name = args.scenario
+                kwargs = {} if name == "toy" else {**_sim_options(args), **heldout_env_kwargs(name)}
+                place = Place(name, name, kwargs)
+            result = evaluator(
+                place.scenario, place.env_kwargs, args.episodes, seed, args.batch, name
+            ).to_dict(per_episode=True)
+            report = {**result, "results": {name: result}}
+            places = [place]
     report["policy"] = meta
     report["sensor"] = args.sensor or "lds01"
     if args.failures:

@@ -198,6 +198,29 @@ class CheckpointPolicy:
         return dict(self._meta)
 
 
+#: Evaluates ``episodes`` episodes from ``seed`` of env ``(name, kwargs)`` with ``batch``
+#: parallel envs, labelled ``label``: :func:`local_evaluator` here, or sharded over Ray tasks
+#: (:func:`mapless.train.distributed.evaluation.ray_evaluator`). Same seeds, same numbers.
+EnvEvaluator = Callable[[str, dict[str, Any], int, int, int, str], EvalResult]
+
+
+def local_evaluator(policy: Policy) -> EnvEvaluator:
+    """Evaluate ``policy`` in this process (one vector env of ``min(batch, episodes)``)."""
+
+    def run(
+        name: str, kwargs: dict[str, Any], episodes: int, seed: int, batch: int, label: str
+    ) -> EvalResult:
+        from mapless.train.envs import make_vec_env
+
+        env = make_vec_env(name, min(batch, episodes), seed, **kwargs)
+        try:
+            return evaluate(env, policy, episodes, seed, label)
+        finally:
+            env.close()
+
+    return run
+
+
 def load_policy(
     path: str | Path, contract: Contract | None = None
 ) -> tuple[Policy, dict[str, Any]]:
@@ -256,23 +279,23 @@ def heldout_evaluation(
     batch: int = 50,
     env_kwargs: dict[str, Any] | None = None,
     per_episode: bool = False,
+    evaluator: EnvEvaluator | None = None,
 ) -> dict[str, Any]:
     """The final evaluation: ``episodes`` held-out procedural episodes (and the training
     scenario's, when it is not procedural), plus ``map_episodes`` in each shared map
     (see :func:`heldout_places`); ``per_episode`` keeps each episode's outcome, return and
-    length in the results."""
-    from mapless.train.envs import make_vec_env
+    length in the results. ``evaluator`` runs each place (default: here, in this process;
+    :func:`mapless.train.distributed.evaluation.ray_evaluator` shards it over Ray tasks)."""
 
+    run = evaluator or local_evaluator(policy)
     if seed is None:
         seed = heldout_seed()
     results: dict[str, Any] = {}
     for place in heldout_places(scenario, maps, env_kwargs):
         n = map_episodes if place.is_map else episodes
-        env = make_vec_env(place.scenario, min(batch, n), seed, **place.env_kwargs)
         label = place.name.removeprefix("map:")
-        result = evaluate(env, policy, n, seed, label)
+        result = run(place.scenario, place.env_kwargs, n, seed, batch, label)
         results[place.name] = result.to_dict(per_episode=per_episode)
-        env.close()
         log.info("held-out %s: %s", place.name, results[place.name])
     return {"seed": seed, "episodes": episodes, "map_episodes": map_episodes, "results": results}
 
@@ -295,6 +318,7 @@ def write_json(data: dict[str, Any], path: str | Path) -> Path:
 
 __all__ = [
     "CheckpointPolicy",
+    "EnvEvaluator",
     "EvalResult",
     "Place",
     "Policy",
@@ -302,6 +326,8 @@ __all__ = [
     "heldout_evaluation",
     "heldout_places",
     "heldout_seed",
+    "load_policy",
+    "local_evaluator",
     "run_episodes",
     "torch_policy",
     "write_json",
