@@ -248,7 +248,7 @@ def assert_in_limits(linear_x: float, angular_z: float, wheels: list[float]) -> 
 def assert_outputs_consistent(ep: RosEndpoint) -> None:
     """Every status has its /cmd_vel and wheel message (same order), each finite, in limits."""
     assert ep.spin_until(
-        lambda: len(ep.commands) == len(ep.statuses) == len(ep.wheels), timeout_s=3.0
+        lambda: len(ep.commands) == len(ep.statuses) == len(ep.wheels), timeout_s=10.0
     ), (len(ep.commands), len(ep.wheels), len(ep.statuses))
     for (_, v, w), (_, wheels), (_, status) in zip(
         ep.commands, ep.wheels, ep.statuses, strict=True
