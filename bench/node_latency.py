@@ -40,6 +40,7 @@ import numpy as np
 from mapless.bench.latency import make_scans, stats_us
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.ros.launch import NodeProcess, random_domain_id
+from mapless.runtime.stats import percentiles
 from mapless.sim.ros_bridge import SimRobotEndpoint, latency_stats, make_scan
 
 logger = logging.getLogger(__name__)
@@ -370,9 +371,8 @@ def bench_node(
                 next_time += period
                 spin_until(lambda due=next_time: time.monotonic() >= due, period)
             if record and samples:
-                ms = 1000.0 * np.asarray(samples)
-                p50, p99 = np.percentile(ms, [50, 99])
-                t.blocks.append({"p50_ms": float(p50), "p99_ms": float(p99), "n": len(samples)})
+                ms = percentiles(samples, (50, 99), scale=1000.0)
+                t.blocks.append({"p50_ms": ms["p50"], "p99_ms": ms["p99"], "n": len(samples)})
 
         for t in targets:  # warm-up: connections, first-call costs, the node's first pose
             block(t, 20, record=False)

@@ -30,13 +30,14 @@ from mapless.runtime.contract import Scan
 from mapless.runtime.controller import Controller, ControllerConfig, ControllerState
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.onnx_policy import INPUT_NAME, OUTPUT_NAME, OnnxPolicy, create_session
+from mapless.runtime.stats import percentile_key, percentiles
 
 QUANTILES = (50.0, 90.0, 99.0)
 
 
 def _percentiles_us(samples_ns: npt.NDArray[np.int64]) -> dict[str, float]:
-    values = np.percentile(samples_ns, QUANTILES) / 1000.0
-    return {f"p{q:g}": round(float(v), 2) for q, v in zip(QUANTILES, values, strict=True)}
+    summary = percentiles(samples_ns, QUANTILES, scale=1e-3, digits=2)  # ns -> µs
+    return {key: summary[key] for key in map(percentile_key, QUANTILES)}
 
 
 def _controller_block(
