@@ -17,7 +17,8 @@ from setuptools.command.build_py import build_py
 from setuptools.command.sdist import sdist
 
 ROOT = Path(__file__).resolve().parent.parent
-INFO = Path("runtime") / "_build_info.py"  # source-relative; installed as mapless.runtime._build_info
+#: source-relative; installed as mapless.runtime._build_info
+INFO = Path("runtime") / "_build_info.py"
 
 
 def git_describe(root: Path = ROOT) -> str | None:
@@ -57,7 +58,7 @@ def info_source(version: str, root: Path = ROOT) -> str:
     )
 
 
-class BuildPyWithProvenance(build_py):
+class BuildPyWithProvenance(build_py):  # type: ignore[misc]
     """build_py, plus mapless/runtime/_build_info.py in the build."""
 
     def run(self) -> None:
@@ -69,7 +70,7 @@ class BuildPyWithProvenance(build_py):
         target.write_text(info_source(self.distribution.get_version()), encoding="utf-8")
 
 
-class SdistWithProvenance(sdist):
+class SdistWithProvenance(sdist):  # type: ignore[misc]
     """sdist, plus runtime/_build_info.py in the archive (a build from it has no .git)."""
 
     def make_release_tree(self, base_dir: str, files: list[str]) -> None:
