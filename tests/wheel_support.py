@@ -82,7 +82,9 @@ def wheel_requirements(wheel: Path) -> list[str]:
     ]
 
 
-def dependency_pins(wheel: Path, extras: set[str], python_version: str) -> list[str]:
+def dependency_pins(
+    wheel: Path, extras: set[str], python_version: str, also: tuple[str, ...] = ()
+) -> list[str]:
     """``name==version`` for every distribution that ``mapless[extras]`` needs on
     ``python_version``, versions as installed in this (the development) environment, which
     requirements.lock pins. Only a hint for the wheelhouse: pip resolves the install."""
@@ -102,6 +104,7 @@ def dependency_pins(wheel: Path, extras: set[str], python_version: str) -> list[
 
     pins: dict[str, str] = {}
     todo = [(Requirement(r), extras) for r in wheel_requirements(wheel)]
+    todo += [(Requirement(r), set()) for r in also]
     while todo:
         req, active = todo.pop()
         if not wanted(req, active):
@@ -169,7 +172,7 @@ def install(python: Path, wheel: Path, extras: str, extra_pins: tuple[str, ...] 
     version = run([str(python), "-c", "import sys; print('%d.%d' % sys.version_info[:2])"])
     pyver = version.stdout.strip()
     house = WHEELHOUSE / f"py{pyver}"
-    pins = dependency_pins(wheel, set(extras.split(",")), pyver) + list(extra_pins)
+    pins = dependency_pins(wheel, set(extras.split(",")), pyver, extra_pins)
     fill_wheelhouse(python, pins, house)
     target = [f"mapless[{extras}] @ {wheel.as_uri()}", *extra_pins]
     cmd = [*pip(python), "install", *PIP_QUIET, "--no-compile"]
