@@ -14,6 +14,7 @@ import importlib
 import logging
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from mapless.runtime.errors import MaplessError
 from mapless.runtime.version import __version__
@@ -143,6 +144,25 @@ def _missing_extra(exc: ModuleNotFoundError, command: str) -> int | None:
     return 2
 
 
+def _unexpected(exc: BaseException, command: str, argv: Sequence[str], verbose: bool) -> int:
+    """One line for an exception that is no MaplessError (most often a corrupt or foreign file
+    that a library's parser refused): the input files, the exception type and its message.
+    With ``-v`` the traceback follows, for a bug report."""
+    text = one_line(str(exc)) or "(no message)"
+    inputs = [a for a in argv if not a.startswith("-") and Path(a).exists()]
+    named = [a for a in inputs if a in text or Path(a).name in text]
+    where = "" if named or not inputs else f"{', '.join(inputs)}: "
+    sys.stderr.write(
+        f"mapless {command}: error: {where}{type(exc).__name__}: {text}"
+        f"{'' if verbose else ' (-v shows the traceback)'}\n"
+    )
+    if verbose:
+        import traceback
+
+        traceback.print_exception(exc)
+    return 2
+
+
 def one_line(text: str) -> str:
     """``text`` as one line (an error message must not span several)."""
     return " ".join(part.strip() for part in str(text).splitlines() if part.strip())
@@ -195,8 +215,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ModuleNotFoundError as exc:  # a lazy import inside the subcommand
         code = _missing_extra(exc, command)
         if code is None:
-            raise
+            return _unexpected(exc, command, args_list, bool(args.verbose))
         return code
+    except BrokenPipeError:  # `mapless ... | head`
+        sys.stderr.close()
+        return 0
+    except Exception as exc:  # a parser of a third-party format, or a bug: still one line
+        return _unexpected(exc, command, args_list, bool(args.verbose))
     except KeyboardInterrupt:
         sys.stderr.write("mapless: interrupted\n")
         return 130

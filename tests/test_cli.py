@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from conftest import BAGS, require_shared
@@ -51,3 +52,38 @@ def test_every_registered_module_defines_configure_and_run() -> None:
         except ModuleNotFoundError as exc:  # pragma: no cover - reported clearly
             pytest.fail(f"subcommand module {module} is missing: {exc}")
         assert callable(mod.configure) and callable(mod.run), module
+
+
+def test_missing_extra_names_an_extra_that_installs_the_module() -> None:
+    """cli's module -> extra table agrees with pyproject.toml's extras."""
+    import tomllib
+    from pathlib import Path
+
+    from mapless.cli import COMMAND_EXTRAS, MODULE_EXTRAS, _extra_closure
+
+    project = tomllib.loads((Path(__file__).parent.parent / "pyproject.toml").read_text())
+    extras = project["project"]["optional-dependencies"]
+    dist = {"PIL": "pillow", "rclpy": "ros-jazzy-rclpy", "ray": "ray"}
+    for module, extra in MODULE_EXTRAS.items():
+        if extra not in extras:  # e.g. the cluster extra lands with its own branch
+            continue
+        name = dist.get(module, module).lower()
+        reqs = [r.lower() for r in extras[extra]]
+        assert any(r.startswith(name) for r in reqs), f"{module}: not in [{extra}]: {reqs}"
+    for command, extra in COMMAND_EXTRAS.items():
+        assert _extra_closure(extra) <= {*extras, "cluster"}, command
+        assert command.split()[0] in COMMANDS or command.startswith("bench "), command
+
+
+def test_unexpected_exception_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A library's parser error (here: a garbage file as a ROS 1 bag) is one line, exit 2,
+    naming the file; -v adds the traceback."""
+    bag = tmp_path / "junk.bag"
+    bag.write_bytes(b"\x89PNG not a bag at all" * 10)
+    assert main(["contract", "--bag", str(bag)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "junk.bag" in err[0] and "-v shows the traceback" in err[0], err
+    assert main(["-v", "contract", "--bag", str(bag)]) == 2
+    assert "Traceback" in capsys.readouterr().err
