@@ -58,12 +58,15 @@ import onnxruntime as ort
 from mapless.runtime.contract import (
     Contract,
     Scan,
+    Sectors,
     actions_to_commands,
     build_state,
     compute_sectors,
 )
 from mapless.runtime.controller import Controller, ControllerConfig, ControllerState
 from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.policy_loader import load_policy
+from mapless.runtime.stats import percentiles
 
 logger = logging.getLogger(__name__)
 
@@ -80,6 +83,11 @@ TARGETS: dict[str, tuple[float, str, str]] = {
     "deadline_misses_50hz": (0.0, "", "deadline misses at 50 Hz (idle and prioritized load)"),
     "node_e2e_p99_ms": (5.0, "ms", "ROS 2 node end to end p99 (scan published → command)"),
     "rss_mb": (150.0, "MB", "peak RSS of a runtime-only process (numpy + onnxruntime)"),
+    "on_scan_ratio_p99": (
+        1.5,
+        "×",
+        "Controller.on_scan p99 / raw InferenceSession.run p99 (same model, one core, same run)",
+    ),
 }
 
 STAGES = ("full", "sectors", "state", "inference", "command")
@@ -114,20 +122,9 @@ _BOOT = (
 
 def stats_us(samples_ns: npt.ArrayLike) -> dict[str, float]:
     """p50, p90, p99, p99.9, max and mean (µs) of timings in nanoseconds."""
-    ns = np.asarray(samples_ns, dtype=np.float64)
-    if ns.size == 0:
+    if np.size(samples_ns) == 0:
         raise MaplessRuntimeError("no timing samples to summarize")
-    us = ns / 1000.0
-    q = np.percentile(us, [50.0, 90.0, 99.0, 99.9])
-    return {
-        "n": int(us.size),
-        "p50": round(float(q[0]), 3),
-        "p90": round(float(q[1]), 3),
-        "p99": round(float(q[2]), 3),
-        "p99_9": round(float(q[3]), 3),
-        "max": round(float(us.max()), 3),
-        "mean": round(float(us.mean()), 3),
-    }
+    return percentiles(samples_ns, (50.0, 90.0, 99.0, 99.9), scale=1e-3, digits=3)
 
 
 # --------------------------------------------------------------------------- inputs
@@ -185,13 +182,6 @@ def default_model() -> Path | None:
     from mapless.runtime.assets import policy_onnx
 
     return policy_onnx()
-
-
-def load_policy(model: str | os.PathLike[str], threads: int = 1) -> Any:
-    """The runtime's :class:`~mapless.runtime.onnx_policy.OnnxPolicy` for ``model``."""
-    from mapless.runtime.onnx_policy import OnnxPolicy
-
-    return OnnxPolicy(model, intra_op_threads=threads)
 
 
 def model_arch(model: str | os.PathLike[str]) -> str:
@@ -252,9 +242,9 @@ def measure_pipeline(
     full = np.empty(iterations, dtype=np.int64)
     stamp = 0.0
     not_running = 0
-    sectors_list = []
-    states = []
-    actions = []
+    sectors_list: list[Sectors] = []
+    states: list[npt.NDArray[np.float32]] = []
+    actions: list[npt.NDArray[np.float32]] = []
     for i in range(warmup + iterations):
         stamp += 0.2
         scan = scans[i % k]
@@ -273,6 +263,11 @@ def measure_pipeline(
             if result.state is not ControllerState.RUNNING:
                 not_running += 1
         if i < k:
+            if result.sectors is None or result.obs is None or result.raw_action is None:
+                raise MaplessRuntimeError(
+                    f"benchmark step {i} did not run the policy ({result.fault}: "
+                    f"{result.detail}); the stages cannot be timed on its inputs"
+                )
             sectors_list.append(result.sectors)
             states.append(result.obs)
             actions.append(result.raw_action)
@@ -403,7 +398,7 @@ def worker_main(spec: dict[str, Any]) -> int:
                 "SCHED_FIFO is not permitted for this user (needs CAP_SYS_NICE or an rtprio limit)"
             ) from None
         scheduler = f"SCHED_FIFO {int(spec['sched_fifo'])}"
-    policy = load_policy(spec["model"], threads)
+    policy = load_policy(spec["model"], Contract(), threads=threads)
     scans = make_scans(int(spec.get("beams", 360)), seed=int(spec.get("seed", 0)))
     result: dict[str, Any] = {
         "kind": spec["kind"],
@@ -415,7 +410,17 @@ def worker_main(spec: dict[str, Any]) -> int:
         "niceness": os.nice(0),
         "scheduler": scheduler,
     }
-    if spec["kind"] == "paced":
+    if spec["kind"] == "ratio":
+        from mapless.runtime.timing import ratio_to_raw_onnxruntime
+
+        result["ratio"] = ratio_to_raw_onnxruntime(
+            spec["model"],
+            scans,
+            iterations=int(spec.get("iterations", 2_000)),
+            repeats=int(spec.get("repeats", 7)),
+            warmup=int(spec.get("warmup", 300)),
+        )
+    elif spec["kind"] == "paced":
         result["paced"] = measure_paced(
             policy, scans, float(spec["rate_hz"]), float(spec["duration_s"])
         )
@@ -627,6 +632,23 @@ def _cpu_sets() -> tuple[list[int], list[int]]:
     return allowed[-1:], allowed[:2]
 
 
+def measure_ratio(
+    model: Path, cpus: Sequence[int], iterations: int, repeats: int, warmup: int
+) -> dict[str, Any]:
+    """The runtime's timing kernel (:mod:`mapless.runtime.timing`) in a pinned worker."""
+    spec = {
+        "kind": "ratio",
+        "model": str(model),
+        "iterations": iterations,
+        "repeats": repeats,
+        "warmup": warmup,
+        "cpus": list(cpus),
+    }
+    result = run_worker(spec)
+    result["loadavg_before"] = [round(x, 2) for x in os.getloadavg()]
+    return result
+
+
 def run_suite(
     model: Path,
     quick: bool = False,
@@ -677,6 +699,10 @@ def run_suite(
         report["conditions"][name] = result
 
     try:
+        say("latency: on_scan vs raw onnxruntime run, interleaved, one core")
+        report["ratio_to_raw_ort"] = measure_ratio(
+            model, one, min(iters, 3_000), 5 if quick else 9, min(warm, 500)
+        )
         condition("idle_1core", "idle, pinned to one core, 1 intra-op thread", cpus=one)
         if len(two) == 2:
             condition("idle_2core", "idle, pinned to two cores, 1 intra-op thread", cpus=two)
@@ -851,7 +877,9 @@ def verdict(report: dict[str, Any]) -> list[dict[str, Any]]:
     ]
     node = report.get("node_e2e", {})
     rss = report.get("rss", {})
+    ratio = report.get("ratio_to_raw_ort", {}).get("ratio", {})
     values: dict[str, float | None] = {
+        "on_scan_ratio_p99": float(ratio["ratio_p99"]) if "ratio_p99" in ratio else None,
         "full_p99_idle_us": full_p99("idle_1core"),
         "full_p99_load_us": max(loaded) if loaded else None,
         "deadline_misses_50hz": float(sum(misses)) if misses else None,
@@ -915,6 +943,17 @@ def format_report(report: dict[str, Any]) -> str:
             f"{q['latency_us']['p99']:.0f} µs, worst completion "
             f"{100 * q['worst_completion_fraction_of_period']:.2f}% of the period"
         )
+    ratio = report.get("ratio_to_raw_ort", {}).get("ratio")
+    if ratio:
+        on, raw = ratio["on_scan_us"], ratio["raw_run_us"]
+        on_cpu, raw_cpu = ratio["on_scan_cpu_us"], ratio["raw_run_cpu_us"]
+        lines.append(
+            f"  on_scan / raw onnxruntime run (cpus {ratio['cpus']}, {ratio['repeats']}×"
+            f"{ratio['iterations']} interleaved, load {ratio['load_avg_1min']}): p99 "
+            f"{on['p99']:.1f} / {raw['p99']:.1f} µs = {ratio['ratio_p99']:.2f}×, p50 "
+            f"{on['p50']:.1f} / {raw['p50']:.1f} µs = {ratio['ratio_p50']:.2f}×; thread CPU "
+            f"p99 {on_cpu['p99']:.1f} / {raw_cpu['p99']:.1f} µs = {ratio['ratio_p99_cpu']:.2f}×"
+        )
     torch_eager = report.get("torch_eager", {})
     if "ratio_p50" in torch_eager:
         lines.append(
@@ -973,7 +1012,8 @@ def plot_histogram(report: dict[str, Any], path: Path) -> Path | None:
     bins = np.geomspace(max(low * 0.9, 1.0), max(high * 1.1, 100.0), 160)
     for name in order:
         us = samples[name] / 1000.0
-        p50, p99 = (float(v) for v in np.percentile(us, [50, 99]))
+        p = percentiles(us, (50, 99))
+        p50, p99 = p["p50"], p["p99"]
         ax.hist(
             us,
             bins=bins.tolist(),
@@ -1086,6 +1126,7 @@ def quick_report(
     )
     c["description"] = "idle, pinned to one core, 1 intra-op thread"
     report["conditions"]["idle_1core"] = c
+    report["ratio_to_raw_ort"] = measure_ratio(model, one, 1_000, 5, 200)
     report["paced"]["paced_50hz"] = run_worker(
         {
             "kind": "paced",
@@ -1134,6 +1175,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "(default: policy.pt next to the model, if present)",
     )
     parser.add_argument("--no-torch", action="store_true", help="skip the PyTorch comparison")
+    parser.add_argument(
+        "--ratio-only",
+        action="store_true",
+        help="only on_scan vs raw InferenceSession.run on one core (the issue-13 ratio)",
+    )
+    parser.add_argument("--repeats", type=int, default=9, help="block pairs for --ratio-only")
     parser.add_argument("--no-load", action="store_true", help="skip the background-load runs")
     node = parser.add_mutually_exclusive_group()
     node.add_argument(
@@ -1174,6 +1221,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     png = Path(args.png) if args.png else out.with_name("latency_hist.png")
     started = time.perf_counter()
+    if args.ratio_only:
+        return _run_ratio_only(args, model, out, started)
     report = run_suite(
         model,
         quick=args.quick,
@@ -1198,6 +1247,29 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_ratio_only(args: argparse.Namespace, model: Path, out: Path, started: float) -> int:
+    one, _ = _cpu_sets()
+    report: dict[str, Any] = {
+        "schema": SCHEMA,
+        "date_utc": dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat(),
+        "quick": False,
+        "machine": machine_info(),
+        "model": {"path": str(model), "arch": model_arch(model), "synthetic": is_synthetic(model)},
+        "conditions": {},
+        "paced": {},
+        "ratio_to_raw_ort": measure_ratio(
+            model, one, args.iterations or 3_000, args.repeats, args.warmup or 500
+        ),
+    }
+    report["verdict"] = [r for r in verdict(report) if r["target"] == "on_scan_ratio_p99"]
+    report["command"] = "mapless " + " ".join(sys.argv[1:]) if sys.argv else ""
+    report["wall_s"] = round(time.perf_counter() - started, 1)
+    write_json(report, out)
+    print(format_report(report))
+    print(f"wrote {out}")
+    return 0
+
+
 __all__ = [
     "SCHEMA",
     "STAGES",
@@ -1211,6 +1283,7 @@ __all__ = [
     "make_scans",
     "measure_paced",
     "measure_pipeline",
+    "measure_ratio",
     "quick_report",
     "run",
     "run_suite",

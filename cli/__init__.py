@@ -25,12 +25,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "contract": ("mapless.runtime.contract_cli", "print the contract, or sectors of a bag"),
     "sim": ("mapless.sim.cli", "roll out a policy in the simulator and write a PNG or GIF"),
     "train": ("mapless.train.cli", "train a PPO policy"),
+    "sweep": ("mapless.train.distributed.sweep", "hyperparameter sweep on Ray Tune"),
     "eval": ("mapless.train.eval_cli", "evaluate a checkpoint or ONNX policy"),
     "experiment": ("mapless.train.experiment", "reproduce the paper's experiment"),
     "export": ("mapless.export.cli", "export a checkpoint to ONNX and verify it"),
     "inspect": ("mapless.export.inspect", "show an ONNX policy's contract and check it"),
     "replay": ("mapless.runtime.replay_cli", "run a policy on recorded bags, offline"),
-    "node": ("mapless.runtime.ros_node", "run the ROS 2 node"),
+    "node": ("mapless.runtime.ros.cli", "run the ROS 2 node"),
 }
 
 #: the extra each subcommand needs (pip install 'mapless[EXTRA]'); bench kinds as "bench KIND"
@@ -76,6 +77,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "train": ("mapless.bench.train", "training throughput"),
     "replay": ("mapless.bench.replay", "bag replay scans/s"),
     "latency": ("mapless.bench.latency", "scan-to-command latency"),
+    "node": ("mapless.bench.node_latency", "ROS 2 node vs a bare rclpy relay, scan -> cmd_vel"),
 }
 
 
