@@ -435,9 +435,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``mapless bench node``: print both latencies and the ratios, write JSON."""
-    from mapless.runtime.version import REPO_ROOT
+    from mapless.runtime.assets import policy_onnx
 
-    model = args.model or REPO_ROOT / "train" / "pretrained" / "policy.onnx"
+    model = args.model or policy_onnx()
     if not Path(model).is_file():
         raise MaplessRuntimeError(f"{model}: no such policy file (pass --model POLICY.onnx)")
     if args.scans < 10 or args.blocks < 1:

@@ -148,7 +148,9 @@ def step_closed_loop(out: Path, args: argparse.Namespace) -> dict[str, Any]:
     """Simulator and ROS 2 node over localhost DDS until the robot reaches the goal."""
     from mapless.sim.ros_bridge import run_closed_loop
 
-    result = run_closed_loop(out / "policy.onnx", scenario="easy", seed=0, timeout_s=90.0)
+    result: dict[str, Any] = run_closed_loop(
+        out / "policy.onnx", scenario="easy", seed=0, timeout_s=90.0
+    )
     print(
         f"  outcome: {result['outcome']} after {result['steps']} scans "
         f"({result['sim_time_s']:.1f} s simulated, {result['wall_time_s']:.1f} s wall); "
@@ -166,7 +168,7 @@ def step_latency(out: Path, args: argparse.Namespace) -> dict[str, Any]:
     """A short latency check of the exported policy against the real-time targets."""
     from mapless.bench import latency as bench_latency
 
-    report = bench_latency.quick_report(out / "policy.onnx")
+    report: dict[str, Any] = bench_latency.quick_report(out / "policy.onnx")
     print(bench_latency.format_report(report))
     return report
 

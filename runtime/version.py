@@ -10,7 +10,6 @@ from __future__ import annotations
 import importlib
 import subprocess
 from importlib import metadata
-from pathlib import Path
 from types import ModuleType
 
 
@@ -35,20 +34,6 @@ def _installed_version() -> str:
 
 __version__ = _installed_version()
 
-#: Deprecated: the folder above this package. Only a source checkout has the repository
-#: there; in a wheel it is site-packages/mapless. Use :func:`source_checkout`,
-#: :mod:`mapless.runtime.assets` (shipped data) or the data-root lookup instead.
-REPO_ROOT = Path(__file__).resolve().parent.parent
-
-
-def source_checkout() -> Path | None:
-    """The repository this package runs from, when it is a git checkout (an editable
-    install); None for an installed wheel."""
-    root = Path(__file__).resolve().parent.parent
-    if (root / ".git").exists() and (root / "pyproject.toml").is_file():
-        return root
-    return None
-
 
 def git_commit() -> str:
     """The commit this install was built from (``-dirty`` if modified), or ``unknown``.
@@ -57,8 +42,10 @@ def git_commit() -> str:
     """
     if _build_info is not None:
         return str(_build_info.COMMIT)
-    root = source_checkout()
-    if root is None:
+    from mapless.runtime.data import checkout_root  # the one "am I a checkout" test
+
+    root = checkout_root()
+    if root is None or not (root / ".git").exists():
         return "unknown"
     try:
         out = subprocess.run(

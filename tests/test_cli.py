@@ -76,14 +76,23 @@ def test_missing_extra_names_an_extra_that_installs_the_module() -> None:
 
 
 def test_unexpected_exception_is_one_line(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """A library's parser error (here: a garbage file as a ROS 1 bag) is one line, exit 2,
-    naming the file; -v adds the traceback."""
+    """An exception that is no MaplessError (a library's parser refusing a file, or a bug) is
+    one line naming the input file, exit 2; -v adds the traceback."""
+    import mapless.runtime.contract_cli as contract_cli
+
     bag = tmp_path / "junk.bag"
-    bag.write_bytes(b"\x89PNG not a bag at all" * 10)
+    bag.write_bytes(b"not a bag")
+
+    def broken(args: object) -> int:
+        raise ValueError("unpack requires a buffer of 4 bytes")
+
+    monkeypatch.setattr(contract_cli, "run", broken)
     assert main(["contract", "--bag", str(bag)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "junk.bag" in err[0] and "-v shows the traceback" in err[0], err
+    assert len(err) == 1, err
+    assert err[0].startswith(f"mapless contract: error: {bag}: ValueError: unpack requires")
+    assert err[0].endswith("(-v shows the traceback)")
     assert main(["-v", "contract", "--bag", str(bag)]) == 2
     assert "Traceback" in capsys.readouterr().err

@@ -156,14 +156,14 @@ COMMANDS: dict[str, tuple[tuple[str, ...], Callable[[Path, Path], list[str]]]] =
 }
 
 #: Cases whose fix lies in another area (issue 14): not run here until it lands. Garbled
-#: weights pass every format check; only an integrity hash (14.5, safety: ONNX; transfer:
-#: checkpoints) can refuse them. A garbled chunk of an MCAP or ROS 1 bag loses messages
-#: silently (14.4, replay).
+#: weights pass every format check; only an integrity hash can refuse them (ONNX files have
+#: one, runtime/integrity.py; checkpoints not yet). 512 garbage bytes inside an MCAP chunk or
+#: a ROS 1 chunk of these small uncompressed bags are read as message data: only checking the
+#: chunk CRC (MCAP) or the record structure could refuse them (14.4, replay).
 PENDING = {
-    ("garbled", "onnx"): "integrity hash of ONNX files (issue 14.5, safety)",
     ("garbled", "ckpt"): "integrity hash of checkpoints (issue 14.5, transfer)",
-    ("garbled", "mcap"): "lost messages reported by replay/contract --bag (issue 14.4, replay)",
-    ("garbled", "ros1"): "lost messages reported by replay/contract --bag (issue 14.4, replay)",
+    ("garbled", "mcap"): "MCAP chunk CRC not verified by the bag reader (issue 14.4, replay)",
+    ("garbled", "ros1"): "garbage in a ROS 1 chunk reads as data (issue 14.4, replay)",
 }
 
 
