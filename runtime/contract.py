@@ -399,13 +399,16 @@ def _sectors_one(
     the in-field beams and takes a shortcut when every one of them is a valid reading.
     ``tests/test_latency_guard.py`` checks it against the batched path.
     """
-    g = r[layout.order]
-    valid = (g >= lo) & (g <= hi)  # NaN and -inf are never valid; +inf only when hi is +inf
-    if np.count_nonzero(valid) == g.size:
+    g = r.take(layout.order)
+    mins = np.minimum.reduceat(g, layout.starts)  # NaN wherever a sector holds a NaN
+    # Every reading valid <=> lo <= min and max <= hi with no NaN (a NaN fails both tests;
+    # min over the sector minima is the min over all in-field beams).
+    if lo <= mins.min() and g.max() <= hi:
         # min over min(x, max_r) == min(min over x, max_r); no covered sector can be blind.
-        covered = np.minimum(np.minimum.reduceat(g, layout.starts), max_r)
+        covered = np.minimum(mins, max_r)
         covered_blind: npt.NDArray[np.bool_] | None = None
     else:
+        valid = (g >= lo) & (g <= hi)  # NaN and -inf are never valid; +inf only if hi is inf
         d = np.minimum(g, max_r)  # +inf ("no return") already reads max_r
         bad = ~valid
         infinite = np.isinf(g)
