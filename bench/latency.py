@@ -65,6 +65,8 @@ from mapless.runtime.contract import (
 )
 from mapless.runtime.controller import Controller, ControllerConfig, ControllerState
 from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.policy_loader import load_policy
+from mapless.runtime.stats import percentiles
 
 logger = logging.getLogger(__name__)
 
@@ -120,20 +122,9 @@ _BOOT = (
 
 def stats_us(samples_ns: npt.ArrayLike) -> dict[str, float]:
     """p50, p90, p99, p99.9, max and mean (µs) of timings in nanoseconds."""
-    ns = np.asarray(samples_ns, dtype=np.float64)
-    if ns.size == 0:
+    if np.size(samples_ns) == 0:
         raise MaplessRuntimeError("no timing samples to summarize")
-    us = ns / 1000.0
-    q = np.percentile(us, [50.0, 90.0, 99.0, 99.9])
-    return {
-        "n": int(us.size),
-        "p50": round(float(q[0]), 3),
-        "p90": round(float(q[1]), 3),
-        "p99": round(float(q[2]), 3),
-        "p99_9": round(float(q[3]), 3),
-        "max": round(float(us.max()), 3),
-        "mean": round(float(us.mean()), 3),
-    }
+    return percentiles(samples_ns, (50.0, 90.0, 99.0, 99.9), scale=1e-3, digits=3)
 
 
 # --------------------------------------------------------------------------- inputs
@@ -178,7 +169,8 @@ def make_scans(n_beams: int = 360, count: int = 64, seed: int = 0) -> list[Scan]
 
 
 def default_model() -> Path | None:
-    """The shipped policy (``train/pretrained/policy.onnx``) if this install has it."""
+    """The shipped policy: ``train/pretrained/policy.onnx`` (beside its checkpoint, for the
+    PyTorch comparison) if this install has it, else the runtime's copy."""
     try:
         spec = importlib.util.find_spec("mapless.train")
     except (ImportError, ValueError):
@@ -187,14 +179,9 @@ def default_model() -> Path | None:
         candidate = Path(location) / "pretrained" / "policy.onnx"
         if candidate.is_file():
             return candidate
-    return None
+    from mapless.runtime.assets import policy_onnx
 
-
-def load_policy(model: str | os.PathLike[str], threads: int = 1) -> Any:
-    """The runtime's :class:`~mapless.runtime.onnx_policy.OnnxPolicy` for ``model``."""
-    from mapless.runtime.onnx_policy import OnnxPolicy
-
-    return OnnxPolicy(model, intra_op_threads=threads)
+    return policy_onnx()
 
 
 def model_arch(model: str | os.PathLike[str]) -> str:
@@ -411,7 +398,7 @@ def worker_main(spec: dict[str, Any]) -> int:
                 "SCHED_FIFO is not permitted for this user (needs CAP_SYS_NICE or an rtprio limit)"
             ) from None
         scheduler = f"SCHED_FIFO {int(spec['sched_fifo'])}"
-    policy = load_policy(spec["model"], threads)
+    policy = load_policy(spec["model"], Contract(), threads=threads)
     scans = make_scans(int(spec.get("beams", 360)), seed=int(spec.get("seed", 0)))
     result: dict[str, Any] = {
         "kind": spec["kind"],
@@ -1025,7 +1012,8 @@ def plot_histogram(report: dict[str, Any], path: Path) -> Path | None:
     bins = np.geomspace(max(low * 0.9, 1.0), max(high * 1.1, 100.0), 160)
     for name in order:
         us = samples[name] / 1000.0
-        p50, p99 = (float(v) for v in np.percentile(us, [50, 99]))
+        p = percentiles(us, (50, 99))
+        p50, p99 = p["p50"], p["p99"]
         ax.hist(
             us,
             bins=bins.tolist(),

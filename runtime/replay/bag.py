@@ -11,14 +11,15 @@ import functools
 import logging
 import math
 import os
-import sqlite3
 import struct
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mapless.runtime.assets import example_bag
 from mapless.runtime.controller import yaw_from_quaternion
+from mapless.runtime.data import SHARED_BAGS, existing_shared
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.replay.messages import (
     LASER_SCAN,
@@ -27,7 +28,6 @@ from mapless.runtime.replay.messages import (
     TWIST,
     TWIST_STAMPED,
 )
-from mapless.runtime.version import REPO_ROOT
 
 logger = logging.getLogger(__name__)
 
@@ -146,21 +146,11 @@ def _corrupt(path: Path, exc: BaseException) -> MaplessRuntimeError:
     )
 
 
-#: What rosbags (and the storage libraries under it) raise for a damaged file.
-_READ_ERRORS: tuple[type[BaseException], ...] = (
-    OSError,
-    EOFError,
-    sqlite3.Error,
-    struct.error,
-    ValueError,
-    KeyError,
-    IndexError,
-    AssertionError,
-    UnicodeDecodeError,
-)
+@functools.cache
+def reader_errors() -> tuple[type[BaseException], ...]:
+    """What rosbags (and the storage libraries under it) raise for a damaged file."""
+    import sqlite3  # here, not at import: `mapless replay` starts faster
 
-
-def _reader_errors() -> tuple[type[BaseException], ...]:
     highlevel, rosbag2, typesys = rosbags_modules()
     from rosbags import rosbag1
     from rosbags.serde import SerdeError
@@ -171,7 +161,16 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
         rosbag2.ReaderError,
         SerdeError,
         typesys.TypesysError,
-        *_READ_ERRORS,
+        OSError,
+        EOFError,
+        RuntimeError,  # lz4 (compressed ROS 1 chunks)
+        sqlite3.Error,
+        struct.error,
+        ValueError,
+        KeyError,
+        IndexError,
+        AssertionError,
+        UnicodeDecodeError,
     )
 
 
@@ -196,7 +195,7 @@ def open_bag(path: str | os.PathLike[str]) -> Iterator[Any]:
     """
     highlevel, _, _ = rosbags_modules()
     bag = resolve_bag_path(path)
-    errors = _reader_errors()
+    errors = reader_errors()
     try:
         reader = highlevel.AnyReader([bag], default_typestore=typestore())
         reader.open()
@@ -346,26 +345,16 @@ def mount_yaw_from_tf(reader: Any, scan: TopicInfo) -> tuple[float, str] | None:
     return yaw, "/tf_static " + " <- ".join(reversed(chain))
 
 
-#: The repository's own example recording (simulator, MCAP, 100 scans).
-EXAMPLE_BAG = REPO_ROOT / "tests" / "fixtures" / "example_bag"
-#: The real recordings next to the repository (../shared/data/bags), when present.
-SHARED_BAGS = (
-    REPO_ROOT.parent / "shared" / "data" / "bags" / "neato-real-comprobo24" / "obstacle-avoider",
-    REPO_ROOT.parent / "shared" / "data" / "bags" / "tb3-gazebo-walker" / "walker_bag",
-    REPO_ROOT.parent
-    / "shared"
-    / "data"
-    / "bags"
-    / "hokuyo-real-leg-tracker"
-    / "demo_stationary_simple_environment.bag",
-)
+#: The example recording shipped in the package (simulator, MCAP, 100 scans).
+EXAMPLE_BAG = example_bag()
 
 
 def demo_bags(include_shared: bool = True) -> list[Path]:
-    """The example bag, plus the real recordings in ../shared/data/bags that exist."""
+    """The example bag, plus the real recordings of the shared data
+    (:data:`mapless.runtime.data.SHARED_BAGS`) that exist here."""
     bags = [EXAMPLE_BAG] if EXAMPLE_BAG.exists() else []
     if include_shared:
-        bags += [p for p in SHARED_BAGS if p.exists()]
+        bags += list(existing_shared(SHARED_BAGS).values())
     return bags
 
 

@@ -4,6 +4,7 @@ write steps.csv, summary.json, plots and the output bag into an atomically renam
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import gc
 import json
@@ -19,8 +20,9 @@ from typing import Any
 import numpy as np
 
 from mapless.runtime.contract import Contract, contract_summary
-from mapless.runtime.controller import Controller, ControllerConfig, Policy
+from mapless.runtime.controller import CONTROLLER_DEFAULTS, Controller, ControllerConfig, Policy
 from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.policy_loader import load_policy
 from mapless.runtime.replay.bag import (
     BagTopics,
     TopicInfo,
@@ -65,6 +67,9 @@ class ReplayOptions:
         write_bag: write the MCAP output bag.
         plots: write the PNG plots.
         overwrite: replace an existing output folder.
+        allow_partial: replay a bag that lost messages (fewer than its index promises,
+            undecodable ones, an unreadable chunk) instead of refusing it; summary.json's
+            ``data_loss`` then says how many were lost and where.
     """
 
     scan_topic: str | None = None
@@ -73,12 +78,13 @@ class ReplayOptions:
     goal: tuple[float, float] | None = None
     goal_from_end: bool = False
     mount_yaw_rad: float | None = None
-    goal_tolerance_m: float = 0.2
-    odom_timeout_s: float = 0.5
-    accel_limit: bool = False
+    goal_tolerance_m: float = CONTROLLER_DEFAULTS.goal_tolerance_m
+    odom_timeout_s: float = CONTROLLER_DEFAULTS.odom_timeout_s
+    accel_limit: bool = CONTROLLER_DEFAULTS.accel_limit
     write_bag: bool = True
     plots: bool = True
     overwrite: bool = False
+    allow_partial: bool = False
 
 
 def model_contract(path: str | os.PathLike[str]) -> Contract | None:
@@ -105,21 +111,6 @@ def resolve_contract(model: str | os.PathLike[str] | Policy, contract: Contract 
     return own if isinstance(own, Contract) else Contract()
 
 
-def load_policy(model: str | os.PathLike[str] | Policy, contract: Contract) -> Policy:
-    """An :class:`~mapless.runtime.onnx_policy.OnnxPolicy` for a path (refused if it was made
-    for another contract); objects with ``act`` pass through."""
-    if isinstance(model, str | os.PathLike):
-        from mapless.runtime.onnx_policy import OnnxPolicy
-
-        return OnnxPolicy(model, contract=contract)
-    if not callable(getattr(model, "act", None)):
-        raise MaplessRuntimeError(
-            f"model must be a path to an ONNX policy or an object with act(state); got "
-            f"{type(model).__name__}"
-        )
-    return model
-
-
 def describe_model(model: Any, policy: Policy) -> dict[str, Any]:
     describe = getattr(policy, "describe", None)
     if callable(describe):
@@ -136,15 +127,16 @@ def last_odom_pose(reader: Any, odom: TopicInfo) -> tuple[float, float, float] |
     conns = [c for c in reader.connections if c.topic == odom.name and c.msgtype == ODOMETRY]
     ros1 = not reader.is2
     last: tuple[float, float, float] | None = None
-    for conn, _, raw in reader.messages(connections=conns):
-        pose = decode_odom_pose(raw, ros1)
-        if pose is None:
-            try:
-                pose = odom_pose(reader.deserialize(raw, conn.msgtype))
-            except Exception:  # a damaged message; the main pass counts it
-                continue
-        if math.isfinite(pose[0]) and math.isfinite(pose[1]) and math.isfinite(pose[2]):
-            last = pose
+    with contextlib.suppress(Exception):  # an unreadable chunk: the main pass counts it
+        for conn, _, raw in reader.messages(connections=conns):
+            pose = decode_odom_pose(raw, ros1)
+            if pose is None:
+                try:
+                    pose = odom_pose(reader.deserialize(raw, conn.msgtype))
+                except Exception:  # a damaged message; the main pass counts it
+                    continue
+            if math.isfinite(pose[0]) and math.isfinite(pose[1]) and math.isfinite(pose[2]):
+                last = pose
     return last
 
 
@@ -248,20 +240,23 @@ class _BagReplay:
             have_odom = topics.odom is not None and topics.odom.count > 0
             goal = self._goal(reader, topics, have_odom)
             controller.set_goal(*goal.xy)
+            write_errors: tuple[type[BaseException], ...] = (OSError, *writer_errors())
             try:
                 out_bag = OutputBag(tmp / "replay_bag", reader, topics) if opts.write_bag else None
-            except (OSError, *writer_errors()) as exc:
+            except write_errors as exc:
                 raise write_error(tmp, exc) from None
-            loop = ReplayLoop(
-                reader, topics, controller, out_bag, have_odom, tmp, self.bag_path.name
-            )
+            loop = ReplayLoop(reader, topics, controller, out_bag, have_odom, tmp, self.bag_path)
             loop.run()
         if loop.bad_odom:
             self._warn(f"ignored {loop.bad_odom} odometry message(s) with a non-finite pose")
-        for topic, count in loop.undecodable.items():
-            self._warn(
-                f"skipped {count} message(s) on {topic} that could not be decoded (damaged data)"
-            )
+        account = loop.account
+        if not account.complete:
+            if not opts.allow_partial:
+                raise MaplessRuntimeError(
+                    f"{account.summary()}; nothing written (--allow-partial replays what "
+                    "could be read and records the loss in summary.json)"
+                )
+            self._warn(account.summary())
         table = loop.table
         if table.n == 0:
             raise MaplessRuntimeError(
@@ -416,6 +411,7 @@ class _BagReplay:
             **numbers,
             "first_fault_detail": next(iter(fault_details.values()), ""),
             "fault_details": fault_details,
+            "data_loss": loop.account.to_json(),
             "warnings": self.warnings,
         }
 
