@@ -133,7 +133,7 @@ def stamp_integrity(model: onnx.ModelProto) -> bytes:
         del model.metadata_props[i]
     digest = model_digest(model.SerializeToString(), op.KEY_INTEGRITY)
     set_metadata(model, {op.KEY_INTEGRITY: digest})
-    data = model.SerializeToString()
+    data: bytes = model.SerializeToString()
     if model_digest(data, op.KEY_INTEGRITY) != digest:  # the entry must be removable as bytes
         raise RuntimeError("integrity hash does not survive serialization")
     return data

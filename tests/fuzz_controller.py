@@ -28,7 +28,6 @@ import array
 import itertools
 import logging
 import math
-import os
 import sys
 import time
 from collections import Counter
@@ -41,6 +40,7 @@ import numpy as np
 
 from mapless.runtime import Contract, Scan
 from mapless.runtime.controller import Controller, ControllerConfig, ControllerState, Fault
+from mapless.runtime.data import find_shared_data
 
 ROBOT = Contract().robot
 HUGE = 10**400  # a Python int beyond the float range
@@ -547,9 +547,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--cases", type=int, default=1_000_000)
     parser.add_argument("--seed", type=int, default=0)
-    here = Path(__file__).resolve().parent
-    shared = Path(os.environ.get("MAPLESS_SHARED_DATA", here.parent.parent / "shared" / "data"))
-    parser.add_argument("--bags", type=Path, default=shared / "bags")
+    shared = find_shared_data()  # $MAPLESS_SHARED_DATA, then the checkout's ../shared/data
+    parser.add_argument(
+        "--bags", type=Path, default=shared / "bags" if shared else Path("../shared/data/bags")
+    )
     args = parser.parse_args(argv)
     # The controller logs every refused input; a million of them would swamp the report.
     logging.disable(logging.CRITICAL)
