@@ -269,7 +269,9 @@ def run_benchmark(
 
 #: IR-SIM's version the ratios are defined against.
 IRSIM_VERSION = "2.12.0"
-#: Targets: mapless / IR-SIM env-steps per second, measured in the same run.
+#: Targets: mapless / IR-SIM env-steps per second, measured in the same run. Also reported
+#: per CPU-second of this process (``ratio_to_irsim_cpu_time``), which other jobs on a shared
+#: machine disturb far less than the wall clock.
 RATIO_TARGETS = {"single_360": 15.0, "batched_training_1024": 200.0}
 
 
@@ -398,32 +400,40 @@ def compare_with_irsim(
         out["peer_missing"] = (
             "IR-SIM is not installed (pip install 'mapless[peers]'): absolute numbers only"
         )
-    runs: dict[str, list[float]] = {"mapless_single_360": [], "mapless_batched_training": []}
+    names = ["mapless_single_360", "mapless_batched_training"]
     if have is not None:
-        runs["irsim_single_360"] = []
+        names.append("irsim_single_360")
+    runs: dict[str, list[float]] = {k: [] for k in names}
+    cpu_runs: dict[str, list[float]] = {k: [] for k in names}
+
+    def record(name: str, result: dict[str, Any]) -> None:
+        runs[name].append(result["env_steps_per_s"])
+        cpu_runs[name].append(result["env_steps_per_cpu_s"])
+
     with tempfile.TemporaryDirectory() as tmp:
         world = irsim_world(Path(tmp) / "paper.yaml") if have is not None else None
         for _ in range(repeats):
-            single = _measure_single(scenario, "lds01", seconds)
-            runs["mapless_single_360"].append(single["env_steps_per_s"])
+            record("mapless_single_360", _measure_single(scenario, "lds01", seconds))
             if world is not None:
-                runs["irsim_single_360"].append(_measure_irsim(world, seconds)["env_steps_per_s"])
+                record("irsim_single_360", _measure_irsim(world, seconds))
             batched = _measure_batched(scenario, "lds01_frontal", num_envs, seconds)
-            runs["mapless_batched_training"].append(batched["env_steps_per_s"])
-    out["runs_env_steps_per_s"] = runs
-    med = {k: round(_median(v), 1) for k, v in runs.items()}
-    out["median_env_steps_per_s"] = med
+            record("mapless_batched_training", batched)
     out["batched_num_envs"] = num_envs
-    if have is not None:
+    batched_key = f"batched_training_{num_envs}"
+    for label, data in (("env_steps_per_s", runs), ("env_steps_per_cpu_s", cpu_runs)):
+        med = {k: round(_median(v), 1) for k, v in data.items()}
+        out[f"runs_{label}"] = data
+        out[f"median_{label}"] = med
+        if have is None:
+            continue
         peer = med["irsim_single_360"]
         ratios = {
             "single_360": round(med["mapless_single_360"] / peer, 2),
-            "batched_training_1024" if num_envs == 1024 else f"batched_training_{num_envs}": round(
-                med["mapless_batched_training"] / peer, 2
-            ),
+            batched_key: round(med["mapless_batched_training"] / peer, 2),
         }
-        out["ratio_to_irsim"] = ratios
-        out["ratio_targets_met"] = {
+        suffix = "" if label == "env_steps_per_s" else "_cpu_time"
+        out[f"ratio_to_irsim{suffix}"] = ratios
+        out[f"ratio_targets_met{suffix}"] = {
             k: bool(ratios[k] >= t) for k, t in RATIO_TARGETS.items() if k in ratios
         }
     return out
@@ -480,6 +490,7 @@ def summary_lines(results: dict[str, Any]) -> list[str]:
         lines.append(f"  {key}: {value:,.0f} env-steps/s (median of {peer['repeats']})")
     if "peer_missing" in peer:
         lines.append("  " + peer["peer_missing"])
+    cpu = peer.get("ratio_to_irsim_cpu_time", {})
     for key, ratio in peer.get("ratio_to_irsim", {}).items():
         target = RATIO_TARGETS.get(key)
         met = (
@@ -488,6 +499,8 @@ def summary_lines(results: dict[str, Any]) -> list[str]:
             else f" (target >= {target:g}x: {'met' if ratio >= target else 'NOT met'})"
         )
         lines.append(f"  ratio {key}: {ratio:.1f}x{met}")
+        if key in cpu:
+            lines.append(f"  ratio {key} per CPU-second: {cpu[key]:.1f}x")
     return lines
 
 
