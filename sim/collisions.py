@@ -16,7 +16,12 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-from mapless.sim.kernels import broad_phase_kernel, footprint_kernel, use_numba
+from mapless.sim.kernels import (
+    broad_phase_kernel,
+    footprint_kernel,
+    precheck_kernel,
+    use_numba,
+)
 from mapless.sim.motion import arc
 from mapless.sim.world import World
 
@@ -137,6 +142,8 @@ class Collisions:
         mov_before: F64 | None,
         mov_after: F64 | None,
         collision_edges: F64 | None = None,
+        footprints: F64 | None = None,
+        footprint_radius: F64 | None = None,
     ) -> tuple[Bool, F64, F64]:
         """Collisions of one step: (collided (N,), final pose, final odometry (N, 3)).
 
@@ -148,7 +155,8 @@ class Collisions:
         ``circs`` at its end; ``margin_speed`` is the moving obstacles' speed.
         ``collision_edges`` (N, S', 4) (static worlds, with the compiled kernels): where the
         footprint is more than :data:`PRECHECK_GAP_M` clear of them and of the circles,
-        pymunk is not asked (it would find no contact).
+        pymunk is not asked (it would find no contact); ``footprints`` (N, P, 2) and
+        ``footprint_radius`` (N,) are the envs' footprints for that pre-check.
         """
         n = self.n
         k_sub = poses.shape[0] - 1
@@ -164,6 +172,14 @@ class Collisions:
                 margin_speed * dt if self.moving else self._no_margin, near_mask, may_touch,
             )  # fmt: skip
             near = near_mask.nonzero()[0]
+            precheck = not self.moving and collision_edges is not None
+            if precheck and near.size and footprints is not None and footprint_radius is not None:
+                # substeps whose footprint is clear by more than the gap: no pymunk query
+                precheck_kernel()(
+                    np.ascontiguousarray(poses), near.astype(np.int64), footprints,
+                    footprint_radius, body_radius, collision_edges, circs, PRECHECK_GAP_M,
+                    may_touch,
+                )  # fmt: skip
         else:
             sweep = ((np.abs(v_true) + np.abs(w_true) * body_radius) * dts).sum(axis=0)
             if extra_sweep is not None:

@@ -481,6 +481,8 @@ class BatchSim:
             mov_before,
             mov_after,
             geo.col_pad,
+            geo.footprints,
+            geo.footprint_radius,
         )
         self.wheels[collided] = 0.0
         self.pose = final_pose

@@ -431,8 +431,33 @@ def _footprint_clearance(
     return max(d, 0.0)
 
 
+def _precheck_substeps(
+    poses: F64,
+    near: npt.NDArray[np.int64],
+    footprints: F64,
+    radius: F64,
+    reach: F64,
+    edges: F64,
+    circs: F64,
+    gap: float,
+    may_touch: npt.NDArray[np.bool_],
+) -> None:
+    """Clear ``may_touch[k, i]`` (for the listed envs) where the footprint at substep pose
+    ``poses[k, i]`` is more than ``gap`` from world i's edges and circles (pymunk would find
+    no contact there)."""
+    for i in near:
+        for k in range(poses.shape[0]):
+            if may_touch[k, i]:
+                clear = _footprint_clearance(
+                    poses[k, i, 0], poses[k, i, 1], poses[k, i, 2], footprints[i],
+                    radius[i], reach[i], edges, circs, i,
+                )  # fmt: skip
+                if clear > gap:
+                    may_touch[k, i] = False
+
+
 #: Plain functions that kernels call (compiled before the first kernel).
-_HELPERS = ("_clearance", "_point_segment", "_inside_convex")
+_HELPERS = ("_clearance", "_point_segment", "_inside_convex", "_footprint_clearance")
 _compiled: dict[str, Callable[..., Any]] = {}
 _missing_reported = False
 
@@ -474,7 +499,8 @@ def _dispatcher(func: Callable[..., Any]) -> Any:
         for helper in _HELPERS:  # functions the kernels call: compiled in their place
             if not hasattr(globals()[helper], "py_func"):
                 globals()[helper] = jit(globals()[helper])
-        _compiled[name] = jit(func)
+        # a helper is also a kernel of its own: use its compiled version
+        _compiled[name] = globals()[name] if name in _HELPERS else jit(func)
     return _compiled[name]
 
 
@@ -491,6 +517,11 @@ def motion_kernel() -> Any:
 def footprint_kernel() -> Any:
     """The numba dispatcher of the footprint clearance (the narrow phase's pre-check)."""
     return _dispatcher(_footprint_clearance)
+
+
+def precheck_kernel() -> Any:
+    """The numba dispatcher of the substep footprint pre-check."""
+    return _dispatcher(_precheck_substeps)
 
 
 def broad_phase_kernel() -> Any:

@@ -129,6 +129,10 @@ class WorldGeometry:
         self.circ_pad[..., 2] = 0.0
         self.n_static_circles = 0
         self.has_big_layout = False
+        #: (N, P, 2) each env's true footprint polygon (P = 0: disc robots) and its disc
+        #: radius, for the compiled collision pre-check
+        self.footprints = np.zeros((n, 0, 2))
+        self.footprint_radius = np.zeros(n)
 
     # ------------------------------------------------------------------ building
 
@@ -162,18 +166,26 @@ class WorldGeometry:
             scale=scale,
             footprint=np.asarray(robot.footprint, dtype=np.float64).reshape(-1, 2),
         )
-        self.fill_space(world, start[:2], previous)
+        self.fill_space(world, start[:2], previous, space)
         return world
 
-    def fill_space(self, world: World, center: F64, previous: World | None = None) -> None:
+    def fill_space(
+        self,
+        world: World,
+        center: F64,
+        previous: World | None = None,
+        space: pymunk.Space | None = None,
+    ) -> None:
         """(Re)build the world's pymunk space and local edge set around ``center``.
 
-        Every episode (and every re-crop) gets a new ``pymunk.Space``. The static shapes of
-        the env's previous episode are moved into it when the layout is the same and
-        uncropped (building shapes is the expensive part, not the space).
+        Every episode (and every re-crop) gets a new ``pymunk.Space`` (``space``, if given,
+        must be a fresh one). The static shapes of the env's previous episode are moved into
+        it when the layout is the same and uncropped (building shapes is the expensive part,
+        not the space).
         """
         layout = world.layout
-        space = pymunk.Space()  # fresh: Chipmunk keeps hidden contact caches
+        if space is None:
+            space = pymunk.Space()  # fresh: Chipmunk keeps hidden contact caches
         edges = layout.edges
         cropped = edges.shape[0] > CROP_EDGE_COUNT
         if cropped:
@@ -218,6 +230,11 @@ class WorldGeometry:
         """Make ``world`` env i's and write its geometry into the padded arrays."""
         self.worlds[i] = world
         self.set_geometry(i)
+        fp = world.footprint
+        if fp.shape[0] != self.footprints.shape[1]:  # the first world (one profile per sim)
+            self.footprints = np.zeros((self.n, fp.shape[0], 2))
+        self.footprints[i] = fp
+        self.footprint_radius[i] = world.robot.footprint_radius_m
         if world.layout.edges.shape[0] > CROP_EDGE_COUNT:
             self.has_big_layout = True
 
