@@ -51,6 +51,7 @@ from mapless.sim.errors import SimError
 from mapless.sim.layout import Layout
 from mapless.sim.motion import Motion, integrate, integrate_substeps
 from mapless.sim.noise import StepNoise, normal, uniform
+from mapless.sim.outcomes import Outcome
 from mapless.sim.rewards import RewardInputs, get_reward
 from mapless.sim.sampling import GoalSpec, StartGoalSampler
 from mapless.sim.scenarios import (
@@ -77,7 +78,6 @@ log = logging.getLogger(__name__)
 __all__ = [
     "CROP_EDGE_COUNT",
     "FAR",
-    "OUTCOME_NAMES",
     "RECROP_DISTANCE_M",
     "BatchSim",
     "World",
@@ -88,11 +88,9 @@ __all__ = [
 ]
 
 F64 = npt.NDArray[np.float64]
+AnyFloat = npt.NDArray[np.floating[Any]]
 I64 = npt.NDArray[np.int64]
 Bool = npt.NDArray[np.bool_]
-
-OUTCOME_RUNNING, OUTCOME_GOAL, OUTCOME_COLLISION, OUTCOME_TIMEOUT = 0, 1, 2, 3
-OUTCOME_NAMES = ("running", "goal", "collision", "timeout")
 
 # indices into the per-reset seed vector
 _S_LAYOUT, _S_STARTGOAL, _S_MOVING, _S_EPISODE = 0, 1, 2, 3
@@ -525,9 +523,9 @@ class BatchSim:
         self.ep_return += reward
         obs = self.observations(all_envs)
         outcome = np.zeros(n, dtype=np.int64)
-        outcome[reached] = OUTCOME_GOAL
-        outcome[collided] = OUTCOME_COLLISION
-        outcome[timed_out] = OUTCOME_TIMEOUT
+        outcome[reached] = Outcome.GOAL
+        outcome[collided] = Outcome.COLLISION
+        outcome[timed_out] = Outcome.TIMEOUT
         info = {
             "episode_outcome": outcome,
             "episode_return": self.ep_return.copy(),

@@ -26,6 +26,7 @@ from mapless.sim.kernels import motion_compiled, use_numba
 from mapless.sim.world import circumscribed_radius
 
 F64 = npt.NDArray[np.float64]
+AnyFloat = npt.NDArray[np.floating[Any]]
 
 
 def integrate_substeps(pose: F64, v: F64, w: F64, dt: F64) -> F64:

@@ -2,7 +2,8 @@
 
 A policy here is any callable mapping observations (N, 14) float32 to actions (N, 2) in
 [−1, 1] — :func:`torch_policy` wraps a model's :meth:`~mapless.train.models.ActorCritic.
-policy_module`, :func:`load_policy` opens a checkpoint or an ONNX file. Episode ``i`` of an
+policy_module`, :class:`CheckpointPolicy` is a checkpoint file as a policy (open any policy file
+with :func:`mapless.runtime.policy_loader.load_policy`). Episode ``i`` of an
 evaluation with seed ``s`` is the first episode of a vector env reset with ``seed=s + i``
 (Gymnasium's vector convention), so the same (seed, episodes) always means the same episodes.
 """
@@ -21,15 +22,12 @@ import numpy.typing as npt
 import torch
 
 from mapless.runtime.contract import Contract
+from mapless.runtime.data import SHARED_MAPS, existing_shared
+from mapless.runtime.stats import wilson_interval
+from mapless.sim.outcomes import Outcome
 from mapless.train.errors import TrainError
 from mapless.train.models import ActorCritic
-from mapless.train.ppo import (
-    OUTCOME_COLLISION,
-    OUTCOME_GOAL,
-    OUTCOME_TIMEOUT,
-    autoreset_mode,
-    episode_outcome,
-)
+from mapless.train.ppo import autoreset_mode, episode_outcome
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +38,11 @@ MAX_EVAL_STEPS = 100_000
 
 @dataclass
 class EvalResult:
-    """Figures of one evaluation (rates are fractions of ``episodes``)."""
+    """Figures of one evaluation (rates are fractions of ``episodes``).
+
+    :meth:`to_dict` adds the 95% Wilson intervals of the success and collision rates
+    (``success_ci95_low`` ... ``collision_ci95_high``), so every report carries its spread.
+    """
 
     episodes: int
     success_rate: float
@@ -54,8 +56,20 @@ class EvalResult:
     returns: list[float] = field(default_factory=list)
     lengths: list[int] = field(default_factory=list)
 
+    def rate_interval(self, rate: float) -> tuple[float, float]:
+        """95% Wilson interval of one of the rates (a fraction of ``episodes``)."""
+        return wilson_interval(round(rate * self.episodes), self.episodes)
+
+    def intervals(self) -> dict[str, float]:
+        """``success_ci95_low/high`` and ``collision_ci95_low/high`` (95% Wilson)."""
+        out: dict[str, float] = {}
+        for name in ("success", "collision"):
+            low, high = self.rate_interval(float(getattr(self, f"{name}_rate")))
+            out[f"{name}_ci95_low"], out[f"{name}_ci95_high"] = low, high
+        return out
+
     def to_dict(self, per_episode: bool = True) -> dict[str, Any]:
-        data = asdict(self)
+        data = {**asdict(self), **self.intervals()}
         if not per_episode:
             for key in ("outcomes", "returns", "lengths"):
                 data.pop(key)
@@ -76,9 +90,9 @@ class EvalResult:
         o = np.asarray(outcomes)
         return cls(
             episodes=n,
-            success_rate=float(np.mean(o == OUTCOME_GOAL)),
-            collision_rate=float(np.mean(o == OUTCOME_COLLISION)),
-            timeout_rate=float(np.mean(o == OUTCOME_TIMEOUT)),
+            success_rate=float(np.mean(o == Outcome.GOAL)),
+            collision_rate=float(np.mean(o == Outcome.COLLISION)),
+            timeout_rate=float(np.mean(o == Outcome.TIMEOUT)),
             mean_steps=float(np.mean(lengths)),
             mean_return=float(np.mean(returns)),
             seed=seed,
@@ -147,60 +161,112 @@ def evaluate(env: Any, policy: Policy, episodes: int, seed: int, scenario: str =
     return EvalResult.from_episodes(outcomes, returns, lengths, seed, scenario)
 
 
+class CheckpointPolicy:
+    """A training checkpoint (``.pt``) as a policy: the deterministic action (the Gaussian's
+    mean), as evaluation runs it.
+
+    This is what :func:`mapless.runtime.policy_loader.load_policy` returns for a ``.pt`` file
+    (train offers it for that suffix through the ``mapless.policy_loaders`` entry point).
+    A checkpoint made under another contract than ``contract`` is refused.
+    """
+
+    def __init__(self, path: str | Path, contract: Contract) -> None:
+        from mapless.train.checkpoint import load_checkpoint
+
+        self.path = Path(path)
+        self.contract = contract
+        model, checkpoint = load_checkpoint(self.path, contract=contract)
+        self._act = torch_policy(model)
+        self._meta: dict[str, Any] = {
+            "kind": "checkpoint",
+            "path": str(self.path),
+            "arch": model.arch,
+            "global_step": checkpoint.get("global_step"),
+            "git_commit": checkpoint.get("git_commit"),
+            "contract_fingerprint": checkpoint.get("contract_fingerprint"),
+        }
+
+    def act(self, state: npt.ArrayLike) -> npt.NDArray[np.float32]:
+        """Action(s) (2,) or (N, 2) in [−1, 1] for state(s) (14,) or (N, 14)."""
+        return self._act(np.asarray(state, dtype=np.float32))
+
+    def __call__(self, state: npt.ArrayLike) -> npt.NDArray[np.float32]:
+        return self.act(state)
+
+    def describe(self) -> dict[str, Any]:
+        """Where the checkpoint comes from (for reports)."""
+        return dict(self._meta)
+
+
+#: Evaluates ``episodes`` episodes from ``seed`` of env ``(name, kwargs)`` with ``batch``
+#: parallel envs, labelled ``label``: :func:`local_evaluator` here, or sharded over Ray tasks
+#: (:func:`mapless.train.distributed.evaluation.ray_evaluator`). Same seeds, same numbers.
+EnvEvaluator = Callable[[str, dict[str, Any], int, int, int, str], EvalResult]
+
+
+def local_evaluator(policy: Policy) -> EnvEvaluator:
+    """Evaluate ``policy`` in this process (one vector env of ``min(batch, episodes)``)."""
+
+    def run(
+        name: str, kwargs: dict[str, Any], episodes: int, seed: int, batch: int, label: str
+    ) -> EvalResult:
+        from mapless.train.envs import make_vec_env
+
+        env = make_vec_env(name, min(batch, episodes), seed, **kwargs)
+        try:
+            return evaluate(env, policy, episodes, seed, label)
+        finally:
+            env.close()
+
+    return run
+
+
 def load_policy(
     path: str | Path, contract: Contract | None = None
 ) -> tuple[Policy, dict[str, Any]]:
-    """Open a checkpoint (``.pt``) or ONNX file (``.onnx``) as a policy; also returns metadata.
+    """Old name: use :func:`mapless.runtime.policy_loader.load_policy` (and ``.describe()``).
+    Kept only while other branches move over; to be removed (see /work/notes/board.md)."""
+    from mapless.runtime.policy_loader import load_policy as the_loader
 
-    Both refuse an artifact made under another contract than ``contract`` (default
-    ``Contract()``): pass the contract of the env the policy will drive.
-    """
-    p = Path(path)
-    if p.suffix == ".onnx":
-        try:
-            from mapless.runtime.onnx_policy import OnnxPolicy
-        except ImportError as exc:
-            raise TrainError(
-                f"cannot evaluate {p}: mapless.runtime.onnx_policy unavailable: {exc}"
-            ) from exc
-        onnx_policy = OnnxPolicy(p, contract=contract)
-
-        def act(obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-            result: npt.NDArray[np.float32] = np.asarray(
-                onnx_policy.act(np.asarray(obs, np.float32)), np.float32
-            )
-            return result
-
-        return act, {"kind": "onnx", "path": str(p)}
-    from mapless.train.checkpoint import load_checkpoint
-
-    model, checkpoint = load_checkpoint(p, contract=contract)
-    meta = {
-        "kind": "checkpoint",
-        "path": str(p),
-        "arch": model.arch,
-        "global_step": checkpoint.get("global_step"),
-        "git_commit": checkpoint.get("git_commit"),
-        "contract_fingerprint": checkpoint.get("contract_fingerprint"),
-    }
-    return torch_policy(model), meta
+    loaded = the_loader(path, contract if contract is not None else Contract())
+    describe = getattr(loaded, "describe", None)
+    return loaded.act, dict(describe()) if callable(describe) else {"path": str(path)}
 
 
 def shared_maps() -> dict[str, Path]:
-    """The real map_server maps in ``../shared/data/maps`` (or ``$MAPLESS_SHARED_DATA``) that
-    exist on this machine, by name."""
-    import os
+    """The real map_server maps in the shared data (:mod:`mapless.runtime.data`) that exist on
+    this machine, by name."""
+    return existing_shared(SHARED_MAPS)
 
-    from mapless.runtime.version import REPO_ROOT
 
-    root = Path(os.environ.get("MAPLESS_SHARED_DATA", REPO_ROOT.parent / "shared" / "data"))
-    candidates = {
-        "turtlebot3_world": root / "maps" / "turtlebot3_world" / "map.yaml",
-        "depot": root / "maps" / "nav2" / "depot.yaml",
-        "warehouse": root / "maps" / "nav2" / "warehouse.yaml",
-        "willow_garage": root / "maps" / "willow_garage" / "willow-2010-02-18-0.10.yaml",
-    }
-    return {name: path for name, path in candidates.items() if path.is_file()}
+@dataclass(frozen=True)
+class Place:
+    """Where a set of episodes is evaluated: a report name and how to build its simulator."""
+
+    name: str
+    scenario: str
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    is_map: bool = False
+
+
+def heldout_places(
+    scenario: str,
+    maps: bool = True,
+    env_kwargs: dict[str, Any] | None = None,
+) -> list[Place]:
+    """The places of the held-out evaluation: the procedural test split (and the training
+    scenario, when it is not procedural), then each shared map (``map:<name>``)."""
+    from mapless.train.envs import TOY, heldout_env_kwargs
+
+    names = [TOY] if scenario == TOY else ["procedural"]
+    if scenario not in names:
+        names.append(scenario)
+    places = [Place(n, n, {**(env_kwargs or {}), **heldout_env_kwargs(n)}) for n in names]
+    if maps and scenario != TOY:
+        for name, path in shared_maps().items():
+            kwargs = {**(env_kwargs or {}), "map_yaml": str(path)}
+            places.append(Place(f"map:{name}", "map", kwargs, is_map=True))
+    return places
 
 
 def heldout_evaluation(
@@ -212,33 +278,25 @@ def heldout_evaluation(
     seed: int | None = None,
     batch: int = 50,
     env_kwargs: dict[str, Any] | None = None,
+    per_episode: bool = False,
+    evaluator: EnvEvaluator | None = None,
 ) -> dict[str, Any]:
     """The final evaluation: ``episodes`` held-out procedural episodes (and the training
-    scenario's, when it is not procedural), plus ``map_episodes`` in each shared map."""
-    from mapless.train.envs import TOY, heldout_env_kwargs, make_vec_env
+    scenario's, when it is not procedural), plus ``map_episodes`` in each shared map
+    (see :func:`heldout_places`); ``per_episode`` keeps each episode's outcome, return and
+    length in the results. ``evaluator`` runs each place (default: here, in this process;
+    :func:`mapless.train.distributed.evaluation.ray_evaluator` shards it over Ray tasks)."""
 
+    run = evaluator or local_evaluator(policy)
     if seed is None:
         seed = heldout_seed()
-    names = [TOY] if scenario == TOY else ["procedural"]
-    if scenario not in names:
-        names.append(scenario)
     results: dict[str, Any] = {}
-    for name in names:
-        kwargs = {**(env_kwargs or {}), **heldout_env_kwargs(name)}
-        env = make_vec_env(name, min(batch, episodes), seed, **kwargs)
-        results[name] = evaluate(env, policy, episodes, seed, name).to_dict(per_episode=False)
-        env.close()
-        log.info("held-out %s: %s", name, results[name])
-    if maps and scenario != TOY:
-        for name, path in shared_maps().items():
-            env = make_vec_env(
-                "map", min(batch, map_episodes), seed, map_yaml=path, **(env_kwargs or {})
-            )
-            results[f"map:{name}"] = evaluate(env, policy, map_episodes, seed, name).to_dict(
-                per_episode=False
-            )
-            env.close()
-            log.info("held-out map %s: %s", name, results[f"map:{name}"])
+    for place in heldout_places(scenario, maps, env_kwargs):
+        n = map_episodes if place.is_map else episodes
+        label = place.name.removeprefix("map:")
+        result = run(place.scenario, place.env_kwargs, n, seed, batch, label)
+        results[place.name] = result.to_dict(per_episode=per_episode)
+        log.info("held-out %s: %s", place.name, results[place.name])
     return {"seed": seed, "episodes": episodes, "map_episodes": map_episodes, "results": results}
 
 
@@ -259,12 +317,17 @@ def write_json(data: dict[str, Any], path: str | Path) -> Path:
 
 
 __all__ = [
+    "CheckpointPolicy",
+    "EnvEvaluator",
     "EvalResult",
+    "Place",
     "Policy",
     "evaluate",
     "heldout_evaluation",
+    "heldout_places",
     "heldout_seed",
     "load_policy",
+    "local_evaluator",
     "run_episodes",
     "torch_policy",
     "write_json",

@@ -33,6 +33,7 @@ import numpy.typing as npt
 import torch
 from torch import nn
 
+from mapless.sim.outcomes import Outcome
 from mapless.train.errors import TrainError
 from mapless.train.models import ActorCritic, clip_action
 
@@ -264,12 +265,12 @@ class EpisodeRecord:
     env_index: int
     episode_return: float
     length: int
-    outcome: int  # 0 unknown/running, 1 goal, 2 collision, 3 timeout (mapless.sim codes)
+    outcome: int  # a mapless.sim Outcome code (RUNNING when the env does not say)
 
 
-OUTCOME_GOAL = 1
-OUTCOME_COLLISION = 2
-OUTCOME_TIMEOUT = 3
+# Old names of the outcome codes: use mapless.sim.outcomes.Outcome. Kept only while other
+# branches (transfer, ray) move over; to be removed (see /work/notes/board.md).
+OUTCOME_GOAL, OUTCOME_COLLISION, OUTCOME_TIMEOUT = Outcome.GOAL, Outcome.COLLISION, Outcome.TIMEOUT
 
 
 @dataclass
@@ -334,9 +335,9 @@ def episode_outcome(infos: dict[str, Any], i: int, mode: str, terminated: bool) 
     success = _info_value(infos, "is_success", i, mode)
     if success is not None:
         if bool(success):
-            return OUTCOME_GOAL
-        return OUTCOME_COLLISION if terminated else OUTCOME_TIMEOUT
-    return 0
+            return Outcome.GOAL
+        return Outcome.COLLISION if terminated else Outcome.TIMEOUT
+    return Outcome.RUNNING
 
 
 @torch.no_grad()
@@ -495,9 +496,6 @@ def ppo_update(
 
 __all__ = [
     "NEXT_STEP",
-    "OUTCOME_COLLISION",
-    "OUTCOME_GOAL",
-    "OUTCOME_TIMEOUT",
     "SAME_STEP",
     "EpisodeRecord",
     "PPOConfig",
