@@ -225,29 +225,34 @@ def _wavefront_sweeps(
     h = dist.shape[0] - 2
     w = dist.shape[1] - 2
     diag = math.sqrt(2.0)
-    best = np.empty((h, w))
+    best = np.empty((h + 2, w + 2))
     for _ in range(sweeps):
         changed = False
-        for r in range(h):
-            for c in range(w):
-                cur = dist[r + 1, c + 1]
-                b = cur
-                for dy in range(-1, 2):
-                    for dx in range(-1, 2):
-                        if dy == 0 and dx == 0:
-                            continue
-                        cand = dist[r + 1 + dy, c + 1 + dx] + (diag if dx != 0 and dy != 0 else 1.0)
-                        if cand < b:
-                            b = cand
-                if not ok[r + 1, c + 1] or b > max_cost:
+        for r in range(1, h + 1):
+            up = dist[r - 1]
+            mid = dist[r]
+            down = dist[r + 1]
+            out = best[r]
+            okr = ok[r]
+            for c in range(1, w + 1):
+                cur = mid[c]
+                b = min(
+                    cur,
+                    up[c - 1] + diag, up[c] + 1.0, up[c + 1] + diag,
+                    mid[c - 1] + 1.0, mid[c + 1] + 1.0,
+                    down[c - 1] + diag, down[c] + 1.0, down[c + 1] + diag,
+                )  # fmt: skip
+                if not okr[c] or b > max_cost:
                     b = np.inf
-                best[r, c] = b
+                out[c] = b
                 if b != cur:
                     changed = True
         if not changed:
             return
-        dist[1 : h + 1, 1 : w + 1] = best
-        if tr >= 0 and best[tr, tc] < np.inf:
+        for r in range(1, h + 1):
+            for c in range(1, w + 1):
+                dist[r, c] = best[r, c]
+        if tr >= 0 and dist[tr + 1, tc + 1] < np.inf:
             return
 
 
