@@ -167,7 +167,7 @@ class Collisions:
                 np.ascontiguousarray(pose), np.ascontiguousarray(poses),
                 np.ascontiguousarray(v_true), np.ascontiguousarray(w_true),
                 np.ascontiguousarray(dts), body_radius,
-                np.zeros(n) if extra_sweep is None else np.ascontiguousarray(extra_sweep),
+                self._no_margin if extra_sweep is None else np.ascontiguousarray(extra_sweep),
                 segs, circs_broad, circs, not self.moving, self.anchor_xy, self.anchor_clear,
                 margin_speed * dt if self.moving else self._no_margin, near_mask, may_touch,
             )  # fmt: skip

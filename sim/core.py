@@ -48,6 +48,7 @@ from mapless.runtime.profiles import load_profile
 from mapless.sim.collisions import Collisions
 from mapless.sim.config import SimConfig
 from mapless.sim.errors import SimError
+from mapless.sim.kernels import flags_kernel, use_numba
 from mapless.sim.layout import Layout
 from mapless.sim.motion import Motion, integrate, integrate_substeps
 from mapless.sim.noise import StepNoise, normal, uniform
@@ -189,6 +190,8 @@ class BatchSim:
             np.arange(config.substeps + 1, dtype=np.float64)[:, None] * self._dts_nominal[None, :]
         )[..., None]
         self._all_envs.setflags(write=False)
+        #: outcome flags of a step in one compiled kernel (numba present)
+        self._compiled_flags = use_numba()
 
     # ------------------------------------------------------------------ the parts' state
     # (read access under the names BatchSim had before it was split)
@@ -502,11 +505,30 @@ class BatchSim:
         all_envs = self._all_envs
         self.sensing.observe(all_envs, self.scan(all_envs), reset=False)
         prev_distance = self.distance.copy()
-        distance = np.hypot(self.goal[:, 0] - self.odom[:, 0], self.goal[:, 1] - self.odom[:, 1])
+        if self._compiled_flags:
+            distance = np.empty(n)
+            reached = np.empty(n, dtype=bool)
+            timed_out = np.empty(n, dtype=bool)
+            done = np.empty(n, dtype=bool)
+            outcome = np.empty(n, dtype=np.int64)
+            flags_kernel()(
+                self.goal, self.odom, self.steps, self.max_steps,
+                float(self.config.goal_tolerance_m), collided, distance, reached, timed_out,
+                done, outcome,
+            )  # fmt: skip
+        else:
+            distance = np.hypot(
+                self.goal[:, 0] - self.odom[:, 0], self.goal[:, 1] - self.odom[:, 1]
+            )
+            reached = distance <= self.config.goal_tolerance_m
+            collided &= ~reached
+            timed_out = (self.steps >= self.max_steps) & ~reached & ~collided
+            done = reached | collided
+            outcome = np.zeros(n, dtype=np.int64)
+            outcome[reached] = Outcome.GOAL
+            outcome[collided] = Outcome.COLLISION
+            outcome[timed_out] = Outcome.TIMEOUT
         self.distance = distance
-        reached = distance <= self.config.goal_tolerance_m
-        collided &= ~reached
-        timed_out = (self.steps >= self.max_steps) & ~reached & ~collided
         reward = self.reward_fn(
             RewardInputs(
                 prev_distance=prev_distance,
@@ -522,10 +544,6 @@ class BatchSim:
         )
         self.ep_return += reward
         obs = self.observations(all_envs)
-        outcome = np.zeros(n, dtype=np.int64)
-        outcome[reached] = Outcome.GOAL
-        outcome[collided] = Outcome.COLLISION
-        outcome[timed_out] = Outcome.TIMEOUT
         info = {
             "episode_outcome": outcome,
             "episode_return": self.ep_return.copy(),
@@ -534,7 +552,7 @@ class BatchSim:
             "is_success": reached.copy(),
             "collision": collided.copy(),
         }
-        return obs, reward, reached | collided, timed_out, info
+        return obs, reward, done, timed_out, info
 
 
 def config_replace(config: SimConfig, **changes: Any) -> SimConfig:

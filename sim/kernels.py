@@ -461,6 +461,35 @@ def _precheck_substeps(
                     may_touch[k, i] = False
 
 
+def _episode_flags(
+    goal: F64,
+    odom: F64,
+    steps: npt.NDArray[np.int64],
+    max_steps: int,
+    tolerance: float,
+    collided: npt.NDArray[np.bool_],
+    distance: F64,
+    reached: npt.NDArray[np.bool_],
+    timed_out: npt.NDArray[np.bool_],
+    done: npt.NDArray[np.bool_],
+    outcome: npt.NDArray[np.int64],
+) -> None:
+    """After a step: goal distance (by odometry), reached, collided (not when reached),
+    timed out (neither), done and the outcome code (0 running, 1 goal, 2 collision,
+    3 timeout; :class:`~mapless.sim.outcomes.Outcome`). ``collided`` is updated in place."""
+    for i in range(goal.shape[0]):
+        d = math.hypot(goal[i, 0] - odom[i, 0], goal[i, 1] - odom[i, 1])
+        distance[i] = d
+        r = d <= tolerance
+        c = collided[i] and not r
+        t = steps[i] >= max_steps and not r and not c
+        reached[i] = r
+        collided[i] = c
+        timed_out[i] = t
+        done[i] = r or c
+        outcome[i] = 1 if r else 2 if c else 3 if t else 0
+
+
 #: Plain functions that kernels call (compiled before the first kernel).
 _HELPERS = ("_clearance", "_point_segment", "_inside_convex", "_footprint_clearance")
 _compiled: dict[str, Callable[..., Any]] = {}
@@ -527,6 +556,11 @@ def footprint_kernel() -> Any:
 def precheck_kernel() -> Any:
     """The numba dispatcher of the substep footprint pre-check."""
     return _dispatcher(_precheck_substeps)
+
+
+def flags_kernel() -> Any:
+    """The numba dispatcher of the episode-flags kernel."""
+    return _dispatcher(_episode_flags)
 
 
 def broad_phase_kernel() -> Any:

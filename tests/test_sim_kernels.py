@@ -215,3 +215,31 @@ def test_footprint_precheck_never_hides_a_pymunk_contact(scenario: str) -> None:
         else:
             counts["close"] += 1
     assert counts["clear"] > 300 and counts["contact"] > 20, counts
+
+
+@pytest.mark.parametrize("scenario", ["paper", "procedural"])
+def test_compiled_and_numpy_simulators_give_the_same_episode(
+    scenario: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """End to end (scan, motion, broad phase, pre-check, flags, wavefront): the simulator
+    with its kernels follows the numpy simulator's episode (to float round-off)."""
+    from mapless.sim.env import make_env
+
+    actions = np.random.default_rng(4).uniform(0.2, 1.0, (80, 2)).astype(np.float32)
+
+    def episode(kernel: str) -> np.ndarray:
+        monkeypatch.setenv(kernels.KERNEL_ENV, kernel)
+        env = make_env(scenario, sensor="lds01")
+        obs, _ = env.reset(seed=5)
+        out = [obs]
+        for a in actions:
+            obs, reward, term, trunc, _info = env.step(a)
+            out.append(np.append(obs, [reward, term, trunc]))
+            if term or trunc:
+                break
+        return np.array([np.resize(o, 17) for o in out])
+
+    numpy_run = episode("numpy")
+    compiled_run = episode("numba")
+    assert compiled_run.shape == numpy_run.shape and len(numpy_run) > 10
+    np.testing.assert_allclose(compiled_run, numpy_run, rtol=0, atol=1e-5)
