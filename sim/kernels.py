@@ -225,29 +225,34 @@ def _wavefront_sweeps(
     h = dist.shape[0] - 2
     w = dist.shape[1] - 2
     diag = math.sqrt(2.0)
-    best = np.empty((h, w))
+    best = np.empty((h + 2, w + 2))
     for _ in range(sweeps):
         changed = False
-        for r in range(h):
-            for c in range(w):
-                cur = dist[r + 1, c + 1]
-                b = cur
-                for dy in range(-1, 2):
-                    for dx in range(-1, 2):
-                        if dy == 0 and dx == 0:
-                            continue
-                        cand = dist[r + 1 + dy, c + 1 + dx] + (diag if dx != 0 and dy != 0 else 1.0)
-                        if cand < b:
-                            b = cand
-                if not ok[r + 1, c + 1] or b > max_cost:
+        for r in range(1, h + 1):
+            up = dist[r - 1]
+            mid = dist[r]
+            down = dist[r + 1]
+            out = best[r]
+            okr = ok[r]
+            for c in range(1, w + 1):
+                cur = mid[c]
+                b = min(
+                    cur,
+                    up[c - 1] + diag, up[c] + 1.0, up[c + 1] + diag,
+                    mid[c - 1] + 1.0, mid[c + 1] + 1.0,
+                    down[c - 1] + diag, down[c] + 1.0, down[c + 1] + diag,
+                )  # fmt: skip
+                if not okr[c] or b > max_cost:
                     b = np.inf
-                best[r, c] = b
+                out[c] = b
                 if b != cur:
                     changed = True
         if not changed:
             return
-        dist[1 : h + 1, 1 : w + 1] = best
-        if tr >= 0 and best[tr, tc] < np.inf:
+        for r in range(1, h + 1):
+            for c in range(1, w + 1):
+                dist[r, c] = best[r, c]
+        if tr >= 0 and dist[tr + 1, tc + 1] < np.inf:
             return
 
 
@@ -431,8 +436,62 @@ def _footprint_clearance(
     return max(d, 0.0)
 
 
+def _precheck_substeps(
+    poses: F64,
+    near: npt.NDArray[np.int64],
+    footprints: F64,
+    radius: F64,
+    reach: F64,
+    edges: F64,
+    circs: F64,
+    gap: float,
+    may_touch: npt.NDArray[np.bool_],
+) -> None:
+    """Clear ``may_touch[k, i]`` (for the listed envs) where the footprint at substep pose
+    ``poses[k, i]`` is more than ``gap`` from world i's edges and circles (pymunk would find
+    no contact there)."""
+    for i in near:
+        for k in range(poses.shape[0]):
+            if may_touch[k, i]:
+                clear = _footprint_clearance(
+                    poses[k, i, 0], poses[k, i, 1], poses[k, i, 2], footprints[i],
+                    radius[i], reach[i], edges, circs, i,
+                )  # fmt: skip
+                if clear > gap:
+                    may_touch[k, i] = False
+
+
+def _episode_flags(
+    goal: F64,
+    odom: F64,
+    steps: npt.NDArray[np.int64],
+    max_steps: int,
+    tolerance: float,
+    collided: npt.NDArray[np.bool_],
+    distance: F64,
+    reached: npt.NDArray[np.bool_],
+    timed_out: npt.NDArray[np.bool_],
+    done: npt.NDArray[np.bool_],
+    outcome: npt.NDArray[np.int64],
+) -> None:
+    """After a step: goal distance (by odometry), reached, collided (not when reached),
+    timed out (neither), done and the outcome code (0 running, 1 goal, 2 collision,
+    3 timeout; :class:`~mapless.sim.outcomes.Outcome`). ``collided`` is updated in place."""
+    for i in range(goal.shape[0]):
+        d = math.hypot(goal[i, 0] - odom[i, 0], goal[i, 1] - odom[i, 1])
+        distance[i] = d
+        r = d <= tolerance
+        c = collided[i] and not r
+        t = steps[i] >= max_steps and not r and not c
+        reached[i] = r
+        collided[i] = c
+        timed_out[i] = t
+        done[i] = r or c
+        outcome[i] = 1 if r else 2 if c else 3 if t else 0
+
+
 #: Plain functions that kernels call (compiled before the first kernel).
-_HELPERS = ("_clearance", "_point_segment", "_inside_convex")
+_HELPERS = ("_clearance", "_point_segment", "_inside_convex", "_footprint_clearance")
 _compiled: dict[str, Callable[..., Any]] = {}
 _missing_reported = False
 
@@ -474,7 +533,8 @@ def _dispatcher(func: Callable[..., Any]) -> Any:
         for helper in _HELPERS:  # functions the kernels call: compiled in their place
             if not hasattr(globals()[helper], "py_func"):
                 globals()[helper] = jit(globals()[helper])
-        _compiled[name] = jit(func)
+        # a helper is also a kernel of its own: use its compiled version
+        _compiled[name] = globals()[name] if name in _HELPERS else jit(func)
     return _compiled[name]
 
 
@@ -491,6 +551,16 @@ def motion_kernel() -> Any:
 def footprint_kernel() -> Any:
     """The numba dispatcher of the footprint clearance (the narrow phase's pre-check)."""
     return _dispatcher(_footprint_clearance)
+
+
+def precheck_kernel() -> Any:
+    """The numba dispatcher of the substep footprint pre-check."""
+    return _dispatcher(_precheck_substeps)
+
+
+def flags_kernel() -> Any:
+    """The numba dispatcher of the episode-flags kernel."""
+    return _dispatcher(_episode_flags)
 
 
 def broad_phase_kernel() -> Any:
