@@ -5,6 +5,13 @@ update time; the periodic test episodes are excluded and reported separately). W
 ``--to-target`` the run continues until the test accuracy reaches ``--target`` (or
 ``--time-budget``) and reports the wall time to get there, evaluations included.
 Results print as JSON and go to ``--out``; docs/benchmarks.md records them with the command.
+
+``--peer sb3`` also measures Stable-Baselines3's PPO (the optional ``peers`` extra:
+``stable-baselines3==2.9.2``) with the same PPO shape on the same simulator (``num_envs`` ×
+``NavEnv`` in SB3's ``DummyVecEnv``, ``num_steps`` steps per env, ``update_epochs`` epochs,
+minibatch ``batch_size / num_minibatches``; SB3's default 2×64 MLP, so compare with
+``--arch vanilla``). Both run in this process pinned to one core, interleaved
+(mapless, SB3, mapless, ...) ``--repeats`` times; the JSON gives both medians and the ratio.
 """
 
 from __future__ import annotations
@@ -39,6 +46,104 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config", metavar="JSON", help="training config to benchmark (default: the defaults)"
     )
+    parser.add_argument(
+        "--peer", choices=("sb3",), help="also measure SB3 PPO (peers extra) and the ratio"
+    )
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats with --peer")
+    parser.add_argument(
+        "--peer-updates", type=int, default=2, help="PPO updates per SB3 repeat (default 2)"
+    )
+
+
+def sb3_env_steps_per_s(config: Any, updates: int) -> float:
+    """SB3 PPO env-steps/s (rollout + update) with ``config``'s PPO shape on its scenario."""
+    try:
+        from stable_baselines3 import PPO
+        from stable_baselines3.common.vec_env import DummyVecEnv
+    except ImportError as exc:
+        raise SystemExit(
+            "bench train --peer sb3 needs stable-baselines3: pip install 'mapless[peers]'"
+        ) from exc
+    from mapless.sim.env import make_env
+
+    ppo = config.ppo
+    env = DummyVecEnv(
+        [lambda: make_env(config.scenario, sensor=config.sensor) for _ in range(ppo.num_envs)]
+    )
+    env.seed(config.seed)
+    model = PPO(
+        "MlpPolicy",
+        env,
+        n_steps=ppo.num_steps,
+        batch_size=ppo.batch_size // ppo.num_minibatches,
+        n_epochs=ppo.update_epochs,
+        learning_rate=ppo.learning_rate,
+        device="cpu",
+        seed=config.seed,
+        verbose=0,
+    )
+    steps = updates * ppo.num_envs * ppo.num_steps
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    elapsed = time.perf_counter() - t0
+    env.close()
+    return float(steps / elapsed)
+
+
+def peer_comparison(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+    """mapless vs SB3, interleaved, this process pinned to one core; medians and ratio."""
+    import os
+    import statistics
+
+    import torch
+
+    from mapless.train.trainer import train
+
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    torch.set_num_threads(1)
+    ours: list[float] = []
+    peer: list[float] = []
+    for k in range(args.repeats):
+        base = _config(args, tmp / f"peer-{k}", stop_at_target=False)
+        config = _config(
+            args,
+            tmp / f"peer-{k}",
+            stop_at_target=False,
+            total_steps=args.updates * base.ppo.batch_size,
+            eval_every=args.updates,
+            eval_episodes=1,  # not timed; only the end-of-run test trial
+            sim_workers=1,
+        )
+        ours.append(train(config).sps)
+        peer.append(sb3_env_steps_per_s(config, args.peer_updates))
+    mapless_sps, sb3_sps = statistics.median(ours), statistics.median(peer)
+    return {
+        "peer": "stable-baselines3 " + _version("stable-baselines3"),
+        "pinned_cpu": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "repeats": args.repeats,
+        "mapless_env_steps_per_s": [round(v, 1) for v in ours],
+        "sb3_env_steps_per_s": [round(v, 1) for v in peer],
+        "mapless_median": round(mapless_sps, 1),
+        "sb3_median": round(sb3_sps, 1),
+        "ratio": round(mapless_sps / sb3_sps, 2),
+    }
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _version(dist: str) -> str:
+    from importlib.metadata import version
+
+    return version(dist)
 
 
 def _config(args: argparse.Namespace, run_dir: Path, **overrides: Any) -> Any:
@@ -79,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
         "sim_workers": args.sim_workers,
         "machine": f"{platform.machine()}, {os.cpu_count()} cpus",
         "load_avg_at_start": os.getloadavg()[0],
+        "cpu_model": _cpu_model(),
     }
     with tempfile.TemporaryDirectory() as tmp:
         config = _config(args, Path(tmp) / "sps", stop_at_target=False)
@@ -120,6 +226,8 @@ def run(args: argparse.Namespace) -> int:
                 "run_wall_time_s": round(result.wall_time_s, 1),
                 "env_steps_per_s_incl_updates": round(result.sps, 1),
             }
+        if args.peer:
+            results["peer_comparison"] = peer_comparison(args, Path(tmp))
     results["load_avg_at_end"] = os.getloadavg()[0]
     text = json.dumps(results, indent=2)
     if args.out:

@@ -168,3 +168,18 @@ def test_experiment_runs_subprocesses_and_writes_report(tmp_path: Path) -> None:
     assert "| **vanilla**" in text and "| **residual**" in text
     assert (tmp_path / "docs" / "figures" / "fig6_accuracy.png").is_file()
     assert (tmp_path / "runs" / "residual-s1" / "summary.json").is_file()
+
+
+def test_bench_train_peer_sb3_reports_ratio(tmp_path: Path) -> None:
+    pytest.importorskip("stable_baselines3", reason="the optional peers extra is not installed")
+    pytest.importorskip("mapless.sim.env")
+    parser = argparse.ArgumentParser()
+    bench.configure(parser)
+    argv = ["--scenario", "paper", "--arch", "vanilla", "--updates", "1", "--num-envs", "4"]
+    argv += ["--peer", "sb3", "--repeats", "2", "--peer-updates", "1"]
+    args = parser.parse_args([*argv, "--out", str(tmp_path / "b.json")])
+    assert bench.run(args) == 0
+    peer = json.loads((tmp_path / "b.json").read_text())["peer_comparison"]
+    assert len(peer["mapless_env_steps_per_s"]) == len(peer["sb3_env_steps_per_s"]) == 2
+    assert peer["ratio"] == pytest.approx(peer["mapless_median"] / peer["sb3_median"], rel=1e-2)
+    assert peer["peer"].startswith("stable-baselines3 2.9") and len(peer["pinned_cpu"]) == 1

@@ -277,7 +277,7 @@ def heldout_evaluation(
         result = evaluate(env, policy, n, seed, label)
         results[place.name] = result.to_dict(per_episode=per_episode)
         env.close()
-        log.info("held-out %s: %s", place.name, results[place.name])
+        log.info("held-out %s: %s", place.name, result.to_dict(per_episode=False))
     return {"seed": seed, "episodes": episodes, "map_episodes": map_episodes, "results": results}
 
 
