@@ -296,7 +296,7 @@ def heldout_evaluation(
         label = place.name.removeprefix("map:")
         result = run(place.scenario, place.env_kwargs, n, seed, batch, label)
         results[place.name] = result.to_dict(per_episode=per_episode)
-        log.info("held-out %s: %s", place.name, results[place.name])
+        log.info("held-out %s: %s", place.name, result.to_dict(per_episode=False))
     return {"seed": seed, "episodes": episodes, "map_episodes": map_episodes, "results": results}
 
 
