@@ -81,56 +81,6 @@ def _rows(path: Path, drop: tuple[str, ...] = ()) -> list[dict[str, str]]:
         return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(fh)]
 
 
-def test_sweep_runs_on_both_nodes_and_survives_a_killed_trial(
-    cluster: LocalCluster, tmp_path: Path
-) -> None:
-    sweep = tmp_path / "toy.toml"
-    sweep.write_text(
-        'name = "toy"\nseed = 1\nmax_failures = 2\n'
-        '[base]\nscenario = "toy"\ntotal_steps = 2048\neval_every = 1\neval_episodes = 8\n'
-        "stop_at_target = false\nfinal_eval_episodes = 0\ntensorboard = false\n"
-        "progress = false\n[base.ppo]\nnum_envs = 8\nnum_steps = 32\n"
-        '[space]\n"ppo.learning_rate" = { grid = [1e-4, 3e-4, 1e-3, 3e-3] }\n'
-        '[scheduler]\nkind = "fifo"\n'
-    )
-    out = tmp_path / "out"
-    proc = subprocess.Popen(
-        [str(MAPLESS), "sweep", str(sweep), "--out-dir", str(out), "--ray", cluster.address],
-        env=cluster.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-    killed: dict[str, int] = {}
-    try:
-        deadline = time.monotonic() + 240
-        while not killed and proc.poll() is None and time.monotonic() < deadline:
-            for attempts in sorted(out.glob("trials/*/attempts.jsonl")):
-                if (attempts.parent / "last.pt").exists():
-                    first = json.loads(attempts.read_text().splitlines()[0])
-                    os.kill(first["pid"], 9)  # the trial's worker process, mid-training
-                    killed[attempts.parent.name] = first["pid"]
-                    break
-            time.sleep(0.05)
-        log, _ = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert killed, "no trial reached its first checkpoint to be killed"
-    assert proc.returncode == 0, log[-4000:]
-    rows = _rows(out / "results.csv")
-    assert len(rows) == 4 and all(r["status"] == "done" for r in rows), rows
-    for r in rows:  # every trial trained its whole budget (8 updates of 256 steps)
-        assert json.loads((Path(r["run_dir"]) / "summary.json").read_text())["updates"] == 8
-    from mapless.train.distributed.trials import read_attempts
-
-    nodes = {a["node_id"] for r in rows for a in read_attempts(r["run_dir"])}
-    assert len(nodes) == 2, f"trials ran on {nodes}, expected both nodes"
-    ((name, pid),) = killed.items()
-    attempts = read_attempts(out / "trials" / name)
-    assert len(attempts) == 2 and attempts[0]["pid"] == pid and attempts[1]["pid"] != pid
-    assert attempts[1]["resumed_from_update"] >= 1  # restarted from its last checkpoint
-    assert (out / "results.md").read_text().count("| run_trial_") == 4
-    assert (out / "success_vs_time.png").read_bytes()[:4] == b"\x89PNG"
-
-
 def test_experiment_paper_same_report_with_and_without_ray(
     cluster: LocalCluster, tmp_path: Path
 ) -> None:
@@ -291,3 +241,70 @@ def test_embedded_ray_listens_on_loopback_only(tmp_path: Path) -> None:
     assert len(sockets) >= 3, sockets  # GCS, raylet, object manager, ... were found
     wide = [s for s in sockets if s.split(":")[0] not in LOOPBACK]
     assert not wide, f"listening beyond loopback: {wide}"
+
+
+def test_sweep_on_both_nodes_survives_a_killed_trial_and_a_killed_node(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    """Last in the module: it kills the worker node. A 4-trial sweep runs on both nodes;
+    one trial's process is killed, then the worker node under a running trial; every trial
+    finishes its budget, the killed ones resumed from their checkpoints on what is left."""
+    from mapless.train.distributed.trials import read_attempts
+
+    sweep = tmp_path / "toy.toml"
+    sweep.write_text(
+        'name = "toy"\nseed = 1\nmax_failures = 3\n'
+        '[base]\nscenario = "toy"\ntotal_steps = 2048\neval_every = 1\neval_episodes = 8\n'
+        "stop_at_target = false\nfinal_eval_episodes = 0\ntensorboard = false\n"
+        "progress = false\n[base.ppo]\nnum_envs = 8\nnum_steps = 32\n"
+        '[space]\n"ppo.learning_rate" = { grid = [1e-4, 3e-4, 1e-3, 3e-3] }\n'
+        '[scheduler]\nkind = "fifo"\n'
+    )
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [str(MAPLESS), "sweep", str(sweep), "--out-dir", str(out), "--ray", cluster.address],
+        env=cluster.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    killed_pid: dict[str, int] = {}
+    killed_node: dict[str, str] = {}  # trial -> node id of the killed node
+    try:
+        deadline = time.monotonic() + 240
+        while not killed_node and proc.poll() is None and time.monotonic() < deadline:
+            running = {
+                d.parent.name: read_attempts(d.parent)[-1]
+                for d in sorted(out.glob("trials/*/last.pt"))
+                if not (d.parent / "summary.json").exists() and read_attempts(d.parent)
+            }
+            if not killed_pid and running:
+                name, attempt = next(iter(running.items()))
+                os.kill(attempt["pid"], 9)  # the trial's process, mid-training
+                killed_pid[name] = attempt["pid"]
+            elif killed_pid:
+                on_worker = set(cluster.processes(f"--node_manager_port={cluster.worker_base}"))
+                for name, attempt in running.items():
+                    if name not in killed_pid and attempt["pid"] in on_worker:
+                        cluster.kill_worker_node()  # raylet, agents, workers: the whole node
+                        killed_node[name] = attempt["node_id"]
+                        break
+            time.sleep(0.05)
+        log, _ = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert killed_pid and killed_node, f"nothing killed: {killed_pid} {killed_node}"
+    assert proc.returncode == 0, log[-4000:]
+    rows = _rows(out / "results.csv")
+    assert len(rows) == 4 and all(r["status"] == "done" for r in rows), rows
+    for r in rows:  # every trial trained its whole budget (8 updates of 256 steps)
+        assert json.loads((Path(r["run_dir"]) / "summary.json").read_text())["updates"] == 8
+    nodes = {a["node_id"] for r in rows for a in read_attempts(r["run_dir"])}
+    assert len(nodes) == 2, f"trials ran on {nodes}, expected both nodes"
+    ((name, pid),) = killed_pid.items()
+    attempts = read_attempts(out / "trials" / name)
+    assert attempts[0]["pid"] == pid and len({a["pid"] for a in attempts}) >= 2
+    assert attempts[-1]["resumed_from_update"] >= 1  # restarted from its last checkpoint
+    ((name, dead),) = killed_node.items()
+    attempts = read_attempts(out / "trials" / name)
+    assert attempts[-1]["node_id"] != dead and attempts[-1]["resumed_from_update"] >= 1
+    assert (out / "results.md").read_text().count("| run_trial_") == 4
+    assert (out / "success_vs_time.png").read_bytes()[:4] == b"\x89PNG"
