@@ -1,13 +1,17 @@
 """``mapless eval ... --ray [ADDRESS]``: evaluation episodes sharded over Ray tasks.
 
-An evaluation of ``episodes`` episodes from ``seed`` is split into contiguous shards
-``[start, start + count)``; shard ``k`` runs :func:`~mapless.train.evaluate.run_episodes`
-with seed ``seed + start`` in a Ray task (1 CPU). Episode ``i`` is the first episode of an env
-reset with seed ``seed + i`` whichever shard and batch it lands in, so the merged per-episode
-lists, in episode order, are the local evaluation's and the figures computed from them are
-the same numbers (tested). Each env of the held-out evaluation (procedural split, each shared
-map) is sharded in turn. The policy file and map files travel with the tasks (through Ray's
-object store), so worker nodes need mapless installed but not the files.
+The local evaluation runs ``episodes`` episodes from ``seed`` in batches of
+``n = min(batch, episodes)`` envs (batch ``b`` resets with seed ``seed + b·n``). Here the
+batches are dealt out, whole and in order, to contiguous shards ``[start, start + count)``;
+shard ``k`` runs :func:`~mapless.train.evaluate.run_episodes` on an env of the same ``n``
+envs with seed ``seed + start`` in a Ray task (1 CPU). Every batch is then computed exactly as
+locally (the same envs, the same policy calls on the same ``(n, 14)`` arrays: a batch of
+another size may round differently in the matrix products), so the merged per-episode lists,
+in episode order, are the local evaluation's and so are the figures (tested). Parallelism is
+at most the number of batches: pass a smaller ``--batch`` for more shards. Each env of the
+held-out evaluation (procedural split, each shared map) is sharded in turn. The policy file
+and map files travel with the tasks (through Ray's object store), so worker nodes need
+mapless installed but not the files.
 """
 
 from __future__ import annotations
@@ -54,13 +58,16 @@ def map_files(map_yaml: str | Path) -> Files:
     return Files.read(*paths)
 
 
-def shard_ranges(episodes: int, shards: int) -> list[tuple[int, int]]:
-    """``shards`` contiguous (start, count) ranges covering ``range(episodes)``, sizes within 1."""
-    shards = max(1, min(shards, episodes))
-    base, extra = divmod(episodes, shards)
+def shard_ranges(episodes: int, batch: int, shards: int) -> list[tuple[int, int]]:
+    """Contiguous (start, count) ranges covering ``range(episodes)`` made of whole batches of
+    ``batch`` episodes (the last batch may be short), at most ``shards`` of them, with batch
+    counts within 1 of each other."""
+    batches = math.ceil(episodes / batch)
+    shards = max(1, min(shards, batches))
+    base, extra = divmod(batches, shards)
     ranges, start = [], 0
     for k in range(shards):
-        count = base + (k < extra)
+        count = min((base + (k < extra)) * batch, episodes - start)
         ranges.append((start, count))
         start += count
     return ranges
@@ -73,10 +80,11 @@ def evaluate_shard(
     kwargs: dict[str, Any],
     count: int,
     seed: int,
-    batch: int,
+    num_envs: int,
     map_file: Files | None = None,
 ) -> tuple[list[int], list[float], list[int]]:
-    """One shard (runs in a Ray task): per-episode (outcomes, returns, lengths)."""
+    """One shard (runs in a Ray task): per-episode (outcomes, returns, lengths) of ``count``
+    episodes from ``seed`` in batches of ``num_envs``."""
     import torch
 
     from mapless.train.envs import make_vec_env
@@ -89,7 +97,7 @@ def evaluate_shard(
         if map_file is not None:
             map_file.write(Path(tmp))
             kwargs = {**kwargs, "map_yaml": str(Path(tmp) / Path(kwargs["map_yaml"]).name)}
-        env = make_vec_env(env_name, min(batch, count), seed, **kwargs)
+        env = make_vec_env(env_name, num_envs, seed, **kwargs)
         try:
             episodes: tuple[list[int], list[float], list[int]] = run_episodes(
                 env, policy, count, seed
@@ -101,7 +109,7 @@ def evaluate_shard(
 
 def ray_evaluator(ray: Any, policy_path: str | Path, shards: int = 0) -> EnvEvaluator:
     """An :data:`~mapless.train.evaluate.EnvEvaluator` that shards over Ray tasks (default:
-    one shard per cluster CPU, and no shard larger than ``batch``)."""
+    one shard per batch, the batches dealt out to at most ``shards`` tasks when given)."""
     path = Path(policy_path)
     policy_ref = ray.put(Files.read(path))
     task = ray.remote(num_cpus=1, max_retries=3)(evaluate_shard)
@@ -109,12 +117,11 @@ def ray_evaluator(ray: Any, policy_path: str | Path, shards: int = 0) -> EnvEval
     def run(
         name: str, kwargs: dict[str, Any], episodes: int, seed: int, batch: int, label: str
     ) -> EvalResult:
-        cpus = int(ray.cluster_resources().get("CPU", 1))
-        count = shards or max(cpus, math.ceil(episodes / max(batch, 1)))
-        ranges = shard_ranges(episodes, count)
+        num_envs = max(1, min(batch, episodes))  # the local evaluation's env size
+        ranges = shard_ranges(episodes, num_envs, shards or episodes)
         map_ref = ray.put(map_files(kwargs["map_yaml"])) if "map_yaml" in kwargs else None
         refs = [
-            task.remote(policy_ref, path.name, name, kwargs, n, seed + start, batch, map_ref)
+            task.remote(policy_ref, path.name, name, kwargs, n, seed + start, num_envs, map_ref)
             for start, n in ranges
         ]
         log.info("%s: %d episodes in %d Ray tasks", label, episodes, len(refs))
