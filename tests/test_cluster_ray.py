@@ -68,7 +68,7 @@ def test_wrong_token_is_refused(cluster: LocalCluster, tmp_path: Path) -> None:
     wrong.write_text("0" * 64)
     bad = cluster.run(
         ["eval", str(REPO / "train" / "pretrained" / "policy.pt"), "--ray", cluster.address],
-        env={"RAY_AUTH_TOKEN_PATH": str(wrong), "RAY_gcs_rpc_server_connect_timeout_s": "5"},
+        env={"RAY_AUTH_TOKEN_PATH": str(wrong), "RAY_gcs_rpc_server_reconnect_timeout_s": "5"},
         timeout=180,
     )
     assert bad.returncode == 2, bad.stderr[-2000:]
