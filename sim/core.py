@@ -51,6 +51,7 @@ from mapless.sim.errors import SimError
 from mapless.sim.layout import Layout
 from mapless.sim.motion import Motion, integrate, integrate_substeps
 from mapless.sim.noise import StepNoise, normal, uniform
+from mapless.sim.outcomes import Outcome
 from mapless.sim.rewards import RewardInputs, get_reward
 from mapless.sim.sampling import GoalSpec, StartGoalSampler
 from mapless.sim.scenarios import (
@@ -77,7 +78,6 @@ log = logging.getLogger(__name__)
 __all__ = [
     "CROP_EDGE_COUNT",
     "FAR",
-    "OUTCOME_NAMES",
     "RECROP_DISTANCE_M",
     "BatchSim",
     "World",
@@ -88,11 +88,9 @@ __all__ = [
 ]
 
 F64 = npt.NDArray[np.float64]
+AnyFloat = npt.NDArray[np.floating[Any]]
 I64 = npt.NDArray[np.int64]
 Bool = npt.NDArray[np.bool_]
-
-OUTCOME_RUNNING, OUTCOME_GOAL, OUTCOME_COLLISION, OUTCOME_TIMEOUT = 0, 1, 2, 3
-OUTCOME_NAMES = ("running", "goal", "collision", "timeout")
 
 # indices into the per-reset seed vector
 _S_LAYOUT, _S_STARTGOAL, _S_MOVING, _S_EPISODE = 0, 1, 2, 3
@@ -415,10 +413,10 @@ class BatchSim:
                 1.0
                 + self.rand.control_jitter * (2.0 * self.noise["jitter"].take(all_envs)[:, 0] - 1.0)
             )
-        noise_f = self._ones2
+        noise_f: npt.NDArray[np.floating[Any]] = self._ones2
         if "wheel_noise" in self.noise:
             noise_f = 1.0 + self.rand.wheel_noise_std * self.noise["wheel_noise"].take(all_envs)
-        slip = self._zeros2
+        slip: npt.NDArray[np.floating[Any]] = self._zeros2
         if "slip" in self.noise:
             slip = self.rand.slip_max * self.noise["slip"].take(all_envs)
         k_sub = self.config.substeps
@@ -428,7 +426,14 @@ class BatchSim:
             dts = dt / k_sub
             t = (np.arange(k_sub + 1, dtype=np.float64)[:, None] * dts[None, :])[..., None]
         motion = self.motion
-        if motion.scalar_path:
+        if motion.kernel_path:
+            wheel_end, v, w, poses = motion.substeps_compiled(
+                self.wheels, self.pose, radps, dt, dts, k_sub
+            )
+            odoms = poses
+            speeds = None
+            v_true, w_true = v, w
+        elif motion.scalar_path:
             wheel_end, v, w, poses = motion.substeps_one(
                 self.wheels, self.pose, radps, dt, dts, k_sub
             )
@@ -439,13 +444,12 @@ class BatchSim:
             wheel_end, poses, odoms, speeds, v, w, v_true, w_true = motion.substeps(
                 self.wheels, self.pose, self.odom, radps, dt, dts, t, noise_f, slip
             )
-        sweep = ((np.abs(v_true) + np.abs(w_true) * motion.body_radius) * dts).sum(axis=0)
         self.wheels = wheel_end
         geo = self.world
-        mov_before = mov_after = None
+        mov_before = mov_after = extra_sweep = None
         if self.n_moving:
             mov_before, mov_after = geo.advance_moving(dt)
-            sweep += self.config.moving_obstacle_speed_mps * dt
+            extra_sweep = self.config.moving_obstacle_speed_mps * dt
             geo.write_moving()  # the obstacles' new positions into circ_pad
         # ---- collisions: numpy broad phase, pymunk narrow phase
         circs = geo.circ_pad
@@ -464,7 +468,9 @@ class BatchSim:
             w,
             dt,
             dts,
-            motion.body_radius + sweep + 1e-6,
+            v_true,
+            w_true,
+            extra_sweep,
             motion.body_radius,
             self.config.moving_obstacle_speed_mps,
             geo.seg_pad,
@@ -472,6 +478,7 @@ class BatchSim:
             circs_broad,
             mov_before,
             mov_after,
+            geo.col_pad,
         )
         self.wheels[collided] = 0.0
         self.pose = final_pose
@@ -514,9 +521,9 @@ class BatchSim:
         self.ep_return += reward
         obs = self.observations(all_envs)
         outcome = np.zeros(n, dtype=np.int64)
-        outcome[reached] = OUTCOME_GOAL
-        outcome[collided] = OUTCOME_COLLISION
-        outcome[timed_out] = OUTCOME_TIMEOUT
+        outcome[reached] = Outcome.GOAL
+        outcome[collided] = Outcome.COLLISION
+        outcome[timed_out] = Outcome.TIMEOUT
         info = {
             "episode_outcome": outcome,
             "episode_return": self.ep_return.copy(),

@@ -43,7 +43,6 @@ The modules, one job each:
 from mapless.runtime.replay.bag import (
     BASE_FRAMES,
     EXAMPLE_BAG,
-    SHARED_BAGS,
     BagTopics,
     TopicInfo,
     bag_storage,
@@ -80,7 +79,6 @@ from mapless.runtime.replay.messages import (
 from mapless.runtime.replay.run import (
     FIXED_GOAL_NO_ODOM,
     ReplayOptions,
-    load_policy,
     model_contract,
     replay_bag,
     replay_bags,
@@ -112,7 +110,6 @@ __all__ = [
     "POLICY_TOPICS",
     "PROGRESS_EVERY_S",
     "REPLAY_BATCH",
-    "SHARED_BAGS",
     "STRING",
     "TF_MESSAGE",
     "TF_TOPICS",
@@ -138,7 +135,6 @@ __all__ = [
     "demo_bags",
     "json_safe",
     "latency_percentiles",
-    "load_policy",
     "model_contract",
     "mount_yaw_from_tf",
     "odom_pose",
