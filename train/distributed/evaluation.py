@@ -85,15 +85,14 @@ def evaluate_shard(
 ) -> tuple[list[int], list[float], list[int]]:
     """One shard (runs in a Ray task): per-episode (outcomes, returns, lengths) of ``count``
     episodes from ``seed`` in batches of ``num_envs``."""
-    import torch
-
+    from mapless.runtime.contract import Contract
+    from mapless.runtime.policy_loader import load_policy
     from mapless.train.envs import make_vec_env
-    from mapless.train.evaluate import load_policy, run_episodes
+    from mapless.train.evaluate import run_episodes
 
-    torch.set_num_threads(1)
     with tempfile.TemporaryDirectory(prefix="mapless-eval-") as tmp:
         policy_file.write(Path(tmp))
-        policy, _ = load_policy(Path(tmp) / policy_name)
+        policy = load_policy(Path(tmp) / policy_name, Contract()).act  # as mapless eval
         if map_file is not None:
             map_file.write(Path(tmp))
             kwargs = {**kwargs, "map_yaml": str(Path(tmp) / Path(kwargs["map_yaml"]).name)}
