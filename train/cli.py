@@ -26,7 +26,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=0,
         metavar="N",
-        help="collect experience on N Ray actors (needs --ray; docs/cluster.md)",
+        help="collect experience on N Ray actors (embedded Ray unless --ray ADDRESS; "
+        "docs/cluster.md)",
     )
     from mapless.train.distributed.cluster import add_ray_argument
 

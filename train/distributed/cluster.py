@@ -72,7 +72,7 @@ def _prepare_environment(address: str | None) -> None:
 def init_ray(address: str | None, num_cpus: int | None = None) -> Any:
     """Start (``address`` local/None) or join (``HOST:PORT``) Ray; returns the ``ray`` module."""
     _prepare_environment(address)
-    ray = require_ray("--ray")
+    ray = require_ray("this command")
     if ray.is_initialized():
         return ray
     quiet = {"logging_level": logging.WARNING, "log_to_driver": False}
