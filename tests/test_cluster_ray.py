@@ -68,12 +68,14 @@ def test_wrong_token_is_refused(cluster: LocalCluster, tmp_path: Path) -> None:
     wrong.write_text("0" * 64)
     bad = cluster.run(
         ["eval", str(REPO / "train" / "pretrained" / "policy.pt"), "--ray", cluster.address],
-        env={"RAY_AUTH_TOKEN_PATH": str(wrong), "RAY_gcs_rpc_server_reconnect_timeout_s": "5"},
+        env={"RAY_AUTH_TOKEN_PATH": str(wrong), "RAY_NUM_REDIS_GET_RETRIES": "3"},  # ~3 s, not 20
         timeout=180,
     )
     assert bad.returncode == 2, bad.stderr[-2000:]
     last = bad.stderr.strip().splitlines()[-1]
     assert last.startswith("mapless eval: error: cannot start or join Ray at"), last
+    assert "token" in last  # the one line points at the token
+    assert "InvalidAuthToken" in bad.stderr  # refused by the cluster's token check, not the network
 
 
 def _rows(path: Path, drop: tuple[str, ...] = ()) -> list[dict[str, str]]:

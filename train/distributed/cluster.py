@@ -89,7 +89,15 @@ def init_ray(address: str | None, num_cpus: int | None = None) -> Any:
     except Exception as exc:  # Ray raises several types (ConnectionError, AuthenticationError)
         where = "an embedded local Ray" if is_local(address) else f"Ray at {address}"
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise TrainError(f"cannot start or join {where}: {type(exc).__name__}: {first}") from exc
+        hint = ""
+        if not is_local(address) and os.environ.get("RAY_AUTH_MODE") == "token":
+            hint = (
+                " (with token auth a wrong or missing token fails like this: check "
+                "RAY_AUTH_TOKEN, RAY_AUTH_TOKEN_PATH or ~/.ray/auth_token)"
+            )
+        raise TrainError(
+            f"cannot start or join {where}: {type(exc).__name__}: {first}{hint}"
+        ) from exc
     resources = ray.cluster_resources()
     log.info(
         "Ray %s: %d node(s), %s CPUs",
