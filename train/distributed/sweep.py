@@ -203,7 +203,9 @@ def result_rows(spec: SweepSpec, grid: Any) -> tuple[list[dict[str, Any]], dict[
         times: list[float] = []
         if frame is not None and HELDOUT_SUCCESS in frame:
             heldout = [float(v) for v in frame[HELDOUT_SUCCESS]]
-            times = [float(v) for v in frame["time_total_s"]]
+            # the run's own training wall time (resumes included), not Tune's process time
+            clock = "wall_time_s" if "wall_time_s" in frame else "time_total_s"
+            times = [float(v) for v in frame[clock]]
         attempts = read_attempts(run_dir)
         row = {
             "trial": run_dir.name,
