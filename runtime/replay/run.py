@@ -254,9 +254,10 @@ class _BagReplay:
             have_odom = topics.odom is not None and topics.odom.count > 0
             goal = self._goal(reader, topics, have_odom)
             controller.set_goal(*goal.xy)
+            write_errors: tuple[type[BaseException], ...] = (OSError, *writer_errors())
             try:
                 out_bag = OutputBag(tmp / "replay_bag", reader, topics) if opts.write_bag else None
-            except (OSError, *writer_errors()) as exc:
+            except write_errors as exc:
                 raise write_error(tmp, exc) from None
             loop = ReplayLoop(reader, topics, controller, out_bag, have_odom, tmp, self.bag_path)
             loop.run()
