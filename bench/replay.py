@@ -39,15 +39,23 @@ from typing import Any
 
 import numpy as np
 
+from mapless.runtime.assets import policy_onnx
+from mapless.runtime.data import SHARED_BAGS, find_shared_data
 from mapless.runtime.errors import MaplessRuntimeError
-from mapless.runtime.replay import LASER_SCAN, ODOMETRY, SHARED_BAGS, TWIST, open_bag
-from mapless.runtime.version import REPO_ROOT, __version__, git_commit
+from mapless.runtime.replay import (
+    LASER_SCAN,
+    ODOMETRY,
+    TWIST,
+    open_bag,
+)
+from mapless.runtime.version import __version__, git_commit
 
 logger = logging.getLogger(__name__)
 
-DEFAULT_MODEL = REPO_ROOT / "train" / "pretrained" / "policy.onnx"
+DEFAULT_MODEL = policy_onnx()  # the shipped policy (a copy of train/pretrained/policy.onnx)
 #: The real recording the default bench bag repeats (ROS 1, 1,265 Hokuyo scans).
-HOKUYO_BAG = SHARED_BAGS[2]
+_SHARED = find_shared_data() or Path("shared-data-missing")
+HOKUYO_BAG = _SHARED / SHARED_BAGS["hokuyo"]
 #: The ratio the issue asks for: mapless end to end >= half of rosbags' read + decode rate.
 TARGET_RATIO = 0.5
 

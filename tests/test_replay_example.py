@@ -1,4 +1,4 @@
-"""The repository's own example bag (tests/fixtures/example_bag, recorded from the simulator):
+"""The example bag shipped in the package (runtime/assets/example_bag, recorded from the simulator):
 its content, its generator, and replay on it, including a round trip that reproduces the
 recorded commands when the recording's own policy is replayed."""
 
@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 from replay_support import read_steps, recompute_summary, write_tiny_policy
 
+from mapless.runtime.assets import example_bag
 from mapless.runtime.replay import (
     LASER_SCAN,
     ODOMETRY,
@@ -23,7 +24,7 @@ from mapless.runtime.replay import (
 )
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
-EXAMPLE = FIXTURES / "example_bag"
+EXAMPLE = example_bag()  # runtime/assets/example_bag, shipped in the package
 
 
 def example_goal(bag: Path = EXAMPLE) -> tuple[float, float]:
@@ -153,7 +154,8 @@ def test_replaying_the_recording_policy_reproduces_its_commands(tmp_path: Path) 
 
 
 def test_demo_bags_lists_the_example_first() -> None:
-    from mapless.runtime.replay import EXAMPLE_BAG, SHARED_BAGS, demo_bags
+    from mapless.runtime.data import SHARED_BAGS, existing_shared
+    from mapless.runtime.replay import EXAMPLE_BAG, demo_bags
 
     assert demo_bags(include_shared=False) == [EXAMPLE_BAG] and EXAMPLE_BAG == EXAMPLE
-    assert demo_bags() == [EXAMPLE, *(p for p in SHARED_BAGS if p.exists())]
+    assert demo_bags() == [EXAMPLE, *existing_shared(SHARED_BAGS).values()]

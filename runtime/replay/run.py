@@ -20,8 +20,9 @@ from typing import Any
 import numpy as np
 
 from mapless.runtime.contract import Contract, contract_summary
-from mapless.runtime.controller import Controller, ControllerConfig, Policy
+from mapless.runtime.controller import CONTROLLER_DEFAULTS, Controller, ControllerConfig, Policy
 from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.policy_loader import load_policy
 from mapless.runtime.replay.bag import (
     BagTopics,
     TopicInfo,
@@ -77,9 +78,9 @@ class ReplayOptions:
     goal: tuple[float, float] | None = None
     goal_from_end: bool = False
     mount_yaw_rad: float | None = None
-    goal_tolerance_m: float = 0.2
-    odom_timeout_s: float = 0.5
-    accel_limit: bool = False
+    goal_tolerance_m: float = CONTROLLER_DEFAULTS.goal_tolerance_m
+    odom_timeout_s: float = CONTROLLER_DEFAULTS.odom_timeout_s
+    accel_limit: bool = CONTROLLER_DEFAULTS.accel_limit
     write_bag: bool = True
     plots: bool = True
     overwrite: bool = False
@@ -108,21 +109,6 @@ def resolve_contract(model: str | os.PathLike[str] | Policy, contract: Contract 
         return model_contract(model) or Contract()
     own = getattr(model, "contract", None)
     return own if isinstance(own, Contract) else Contract()
-
-
-def load_policy(model: str | os.PathLike[str] | Policy, contract: Contract) -> Policy:
-    """An :class:`~mapless.runtime.onnx_policy.OnnxPolicy` for a path (refused if it was made
-    for another contract); objects with ``act`` pass through."""
-    if isinstance(model, str | os.PathLike):
-        from mapless.runtime.onnx_policy import OnnxPolicy
-
-        return OnnxPolicy(model, contract=contract)
-    if not callable(getattr(model, "act", None)):
-        raise MaplessRuntimeError(
-            f"model must be a path to an ONNX policy or an object with act(state); got "
-            f"{type(model).__name__}"
-        )
-    return model
 
 
 def describe_model(model: Any, policy: Policy) -> dict[str, Any]:
