@@ -16,7 +16,7 @@ sectors are defined in (the LiDAR's mount yaw is already applied):
 
 from __future__ import annotations
 
-import itertools
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -78,6 +78,20 @@ def distance_color(distance_m: float, max_range_m: float, alpha: float = 0.6) ->
     return (red, green, 0.0, alpha)
 
 
+@functools.cache
+def _unit_fans(arc_points: int) -> npt.NDArray[np.float64]:
+    """(9, 3 * (arc_points - 1), 3): each sector's triangle fan for a radius of 1 m."""
+    width = FRONTAL_FOV_RAD / N_SECTORS
+    starts = -FRONTAL_FOV_RAD / 2.0 + width * np.arange(N_SECTORS)
+    angles = starts[:, None] + np.linspace(0.0, width, arc_points)[None, :]
+    arc = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=-1)
+    fans = np.zeros((N_SECTORS, arc_points - 1, 3, 3))
+    fans[:, :, 1] = arc[:, :-1]  # vertex 0 of each triangle is the robot
+    fans[:, :, 2] = arc[:, 1:]
+    fans.setflags(write=False)
+    return fans.reshape(N_SECTORS, -1, 3)
+
+
 def sector_wedges(
     distances: npt.ArrayLike,
     blind: npt.ArrayLike,
@@ -86,30 +100,21 @@ def sector_wedges(
     arc_points: int = 6,
 ) -> list[MarkerData]:
     """One filled wedge per sector (a fan of triangles from the robot to the sector's arc)."""
-    d = np.asarray(distances, dtype=np.float64).reshape(-1)
+    d = np.asarray(distances, dtype=np.float64).reshape(-1)[:N_SECTORS]
     b = np.asarray(blind, dtype=bool).reshape(-1)
-    width = FRONTAL_FOV_RAD / N_SECTORS
-    markers = []
-    for k in range(N_SECTORS):
-        radius = float(d[k]) if math.isfinite(d[k]) else max_range_m
-        color = BLIND_COLOR if b[k] else distance_color(radius, max_range_m)
-        start = -FRONTAL_FOV_RAD / 2.0 + k * width
-        angles = start + np.linspace(0.0, width, arc_points)
-        arc = [(radius * math.cos(a), radius * math.sin(a), 0.0) for a in angles]
-        points: list[Point] = []
-        for p, q in itertools.pairwise(arc):
-            points += [(0.0, 0.0, 0.0), p, q]
-        markers.append(
-            MarkerData(
-                ns="sectors",
-                id=k,
-                type=TRIANGLE_LIST,
-                frame_id=frame_id,
-                color=color,
-                points=tuple(points),
-            )
+    radii = np.where(np.isfinite(d), d, max_range_m)
+    fans = (_unit_fans(arc_points) * radii[:, None, None]).tolist()
+    return [
+        MarkerData(
+            ns="sectors",
+            id=k,
+            type=TRIANGLE_LIST,
+            frame_id=frame_id,
+            color=BLIND_COLOR if b[k] else distance_color(float(radii[k]), max_range_m),
+            points=tuple(map(tuple, fans[k])),
         )
-    return markers
+        for k in range(N_SECTORS)
+    ]
 
 
 def goal_marker(
@@ -147,7 +152,7 @@ def command_arc(
         radius = linear_x / angular_z
         xs = radius * np.sin(angular_z * t)
         ys = radius * (1.0 - np.cos(angular_z * t))
-    points = tuple((float(x), float(y), 0.0) for x, y in zip(xs, ys, strict=True))
+    points = tuple(map(tuple, np.stack([xs, ys, np.zeros_like(t)], axis=-1).tolist()))
     return MarkerData(
         ns="command",
         id=0,

@@ -71,6 +71,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--accel-limit", action="store_true", help="limit wheel acceleration as the node can"
     )
     parser.add_argument("--no-bag", action="store_true", help="do not write the MCAP output bag")
+    parser.add_argument(
+        "--markers",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="with the output bag, write what the policy sees (sector wedges, goal, commanded "
+        "arc) as visualization_msgs/MarkerArray on /mapless/sectors, one per scan, for Foxglove "
+        "(default: on; --no-markers writes the bag faster)",
+    )
     parser.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
     parser.add_argument("--force", action="store_true", help="replace an existing --out folder")
     parser.add_argument(
@@ -150,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
         odom_timeout_s=args.odom_timeout,
         accel_limit=args.accel_limit,
         write_bag=not args.no_bag,
+        markers=args.markers,
         plots=not args.no_plots,
         overwrite=args.force,
         allow_partial=args.allow_partial,

@@ -4,8 +4,8 @@ Scans of one geometry are collected and go to
 :meth:`~mapless.runtime.controller.Controller.on_scan_batch` together, each with the latest
 odometry recorded before it (which gives exactly what one ``on_scan`` per scan gives, faster).
 Odometry updates the pose, recorded commands are kept for the comparison with the policy's,
-and with an output bag every message read plus the policy's commands are written to it, in
-recording order.
+and with an output bag every message read plus the policy's commands (and markers) are
+written to it, in recording order.
 """
 
 from __future__ import annotations
@@ -230,11 +230,14 @@ class ReplayLoop:
                 [row[0] for row in pending], [row[1] for row in pending], beams, batch, poses
             )
         if self.out_bag is not None:  # everything recorded up to here, in recording order
+            goal = self.controller.goal
             try:
                 for conn, t_ns, raw, i in self._outbox:
                     self.out_bag.copy(conn.topic, conn.msgtype, t_ns, raw)
                     if i >= 0 and batch is not None:
                         self.out_bag.command(t_ns, batch, i)
+                        row = pending[i]
+                        self.out_bag.markers(t_ns, row[1], batch, i, row[3], goal)
             except self._write_errors as exc:
                 raise write_error(self.out_dir, exc) from None
             self._outbox.clear()

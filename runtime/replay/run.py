@@ -65,6 +65,9 @@ class ReplayOptions:
             bag's /tf_static (base_link or base_footprint → the scan's frame), else 0.
         goal_tolerance_m, odom_timeout_s, accel_limit: the controller's settings.
         write_bag: write the MCAP output bag.
+        markers: with the output bag, also write what the policy sees (sector wedges, goal,
+            commanded arc) as one ``visualization_msgs/MarkerArray`` per scan on
+            ``/mapless/sectors``, for Foxglove.
         plots: write the PNG plots.
         overwrite: replace an existing output folder.
         allow_partial: replay a bag that lost messages (fewer than its index promises,
@@ -82,6 +85,7 @@ class ReplayOptions:
     odom_timeout_s: float = CONTROLLER_DEFAULTS.odom_timeout_s
     accel_limit: bool = CONTROLLER_DEFAULTS.accel_limit
     write_bag: bool = True
+    markers: bool = True
     plots: bool = True
     overwrite: bool = False
     allow_partial: bool = False
@@ -242,7 +246,16 @@ class _BagReplay:
             controller.set_goal(*goal.xy)
             write_errors: tuple[type[BaseException], ...] = (OSError, *writer_errors())
             try:
-                out_bag = OutputBag(tmp / "replay_bag", reader, topics) if opts.write_bag else None
+                out_bag = (
+                    OutputBag(
+                        tmp / "replay_bag",
+                        reader,
+                        topics,
+                        markers_range_m=self.contract.max_range_m if opts.markers else None,
+                    )
+                    if opts.write_bag
+                    else None
+                )
             except write_errors as exc:
                 raise write_error(tmp, exc) from None
             loop = ReplayLoop(reader, topics, controller, out_bag, have_odom, tmp, self.bag_path)
