@@ -180,10 +180,15 @@ def test_output_bag_commands_match_steps_csv(policy_path: Path, tmp_path: Path) 
             "/mapless/cmd_vel": "geometry_msgs/msg/Twist",
             "/mapless/wheel_velocities": "std_msgs/msg/Float64MultiArray",
             "/mapless/status": "std_msgs/msg/String",
+            "/mapless/sectors": "visualization_msgs/msg/MarkerArray",  # test_replay_markers.py
             "/tf": "tf2_msgs/msg/TFMessage",
             "/tf_static": "tf2_msgs/msg/TFMessage",
         }
-        mapless = [c for c in reader.connections if c.topic.startswith("/mapless/")]
+        mapless = [
+            c
+            for c in reader.connections
+            if c.topic.startswith("/mapless/") and c.topic != "/mapless/sectors"
+        ]
         for conn, t_ns, raw in reader.messages(connections=mapless):
             msg = reader.deserialize(raw, conn.msgtype)
             if conn.topic == "/mapless/cmd_vel":
