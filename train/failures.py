@@ -29,13 +29,12 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from mapless.sim.outcomes import Outcome
 from mapless.train.errors import TrainError
 from mapless.train.evaluate import Place, Policy, write_json
-from mapless.train.ppo import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_TIMEOUT
 
 log = logging.getLogger(__name__)
 
-OUTCOME_LABELS = {OUTCOME_GOAL: "goal", OUTCOME_COLLISION: "collision", OUTCOME_TIMEOUT: "timeout"}
 #: Most frames one GIF keeps (longer episodes are subsampled evenly; the last frame is kept).
 GIF_MAX_FRAMES = 120
 PANEL_W = 220
@@ -65,7 +64,7 @@ def failure_category(
 
 
 def _label(outcome: int) -> str:
-    return OUTCOME_LABELS.get(int(outcome), f"outcome{int(outcome)}")
+    return Outcome.label_of(outcome)
 
 
 def _panel(
@@ -185,7 +184,7 @@ def write_failures(
     root.mkdir(parents=True, exist_ok=True)
     entries: list[dict[str, Any]] = []
     for place, outcomes, seed in places:
-        failed = [i for i, o in enumerate(outcomes) if int(o) != OUTCOME_GOAL]
+        failed = [i for i, o in enumerate(outcomes) if int(o) != Outcome.GOAL]
         if not failed:
             continue
         folder = root / _safe(place.name)
