@@ -15,7 +15,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-import numpy as np
+from mapless.runtime.stats import percentiles
 
 
 class Level(enum.IntEnum):
@@ -29,14 +29,24 @@ class Level(enum.IntEnum):
 
 #: Faults that clear by themselves when the inputs recover (a sensor hiccup, a stale pose).
 TRANSIENT_FAULTS = frozenset(
-    {"scan_timeout", "no_odometry", "odometry_stale", "scan_invalid", "no_valid_frontal_beam"}
+    {
+        "scan_timeout",
+        "stamp_invalid",
+        "no_odometry",
+        "odometry_invalid",
+        "odometry_stale",
+        "scan_invalid",
+        "no_valid_frontal_beam",
+    }
 )
 #: Faults that need a person: wrong wiring, a broken policy, an exception in the node.
 PERSISTENT_FAULTS = frozenset(
     {
+        "goal_invalid",
         "scan_geometry",
         "wrong_frame",
         "policy_error",
+        "internal_error",
         "model_rejected",
         "node_error",
         "plan_rejected",
@@ -94,9 +104,8 @@ class LatencyWindow:
     def summary_ms(self) -> dict[str, float]:
         if not self._values:
             return {}
-        a = 1000.0 * np.fromiter(self._values, dtype=np.float64)
-        p50, p99 = np.percentile(a, [50, 99])
-        return {"p50": float(p50), "p99": float(p99), "max": float(a.max())}
+        summary = percentiles(list(self._values), (50, 99), scale=1000.0)
+        return {key: summary[key] for key in ("p50", "p99", "max")}
 
 
 @dataclass

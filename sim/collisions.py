@@ -11,10 +11,12 @@ contact-free pose.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
 
+from mapless.sim.kernels import broad_phase_kernel, footprint_kernel, use_numba
 from mapless.sim.motion import arc
 from mapless.sim.world import World
 
@@ -23,6 +25,28 @@ I64 = npt.NDArray[np.int64]
 Bool = npt.NDArray[np.bool_]
 
 BISECTION_ITERATIONS = 9
+#: The compiled pre-check leaves to pymunk every pose whose footprint is within this gap (m)
+#: of the geometry: far beyond round-off, so it never hides a contact pymunk would report.
+#: It tests the footprint against edges and circles, which is exact while the robot's centre
+#: is outside every obstacle: the simulator keeps it so (robots start clear and stop at the
+#: first contact pymunk reports). tests/test_sim_kernels.py checks it against pymunk.
+PRECHECK_GAP_M = 1e-3
+
+
+def _precheck(world: World, edges: F64, circs: F64, i: int) -> Callable[[F64], bool]:
+    """``clear_of(pose)`` for env i: the footprint is more than PRECHECK_GAP_M from
+    everything (compiled polygon-vs-edges/circles distance)."""
+    kernel = footprint_kernel()
+    footprint = world.footprint
+    radius = float(world.robot.footprint_radius_m)
+    reach = float(world.radius)
+
+    def clear_of(pose: F64) -> bool:
+        x, y, yaw = pose.tolist()
+        gap = kernel(x, y, yaw, footprint, radius, reach, edges, circs, i)
+        return bool(gap > PRECHECK_GAP_M)
+
+    return clear_of
 
 
 def clearance_many(points: F64, segs: F64, circs: F64) -> F64:
@@ -55,6 +79,9 @@ class Collisions:
         # clearance at the pose where it was last computed (the anchor), per env
         self.anchor_xy = np.zeros((n_envs, 2))
         self.anchor_clear = np.full(n_envs, -math.inf)
+        #: numba: sweep, broad phase and per-substep clearance in one compiled kernel
+        self.compiled = use_numba()
+        self._no_margin = np.zeros(n_envs)
 
     def forget(self, i: int) -> None:
         """Env i's geometry changed: its clearance bound no longer holds."""
@@ -70,7 +97,7 @@ class Collisions:
         decides exactly as computing it for every env would.
         """
         if self.moving:
-            clear = clearance_many(pose[None, :, :2], segs, circs)[0]
+            clear: F64 = clearance_many(pose[None, :, :2], segs, circs)[0]
             return np.flatnonzero(clear <= reach)
         xy = pose[:, :2]
         moved = xy - self.anchor_xy
@@ -82,11 +109,11 @@ class Collisions:
             clear = clearance_many(xy[None], segs, circs)[0]
             self.anchor_xy[:] = xy
             self.anchor_clear[:] = clear
-            return (clear <= reach).nonzero()[0]
+            return np.asarray((clear <= reach).nonzero()[0], dtype=np.int64)
         clear = clearance_many(xy[None, check], segs[check], circs[check])[0]
         self.anchor_xy[check] = xy[check]
         self.anchor_clear[check] = clear
-        return check[clear <= reach[check]]
+        return np.asarray(check[clear <= reach[check]], dtype=np.int64)
 
     def resolve(
         self,
@@ -99,7 +126,9 @@ class Collisions:
         w: F64,
         dt: F64,
         dts: F64,
-        reach: F64,
+        v_true: F64,
+        w_true: F64,
+        extra_sweep: F64 | None,
         body_radius: F64,
         margin_speed: float,
         segs: F64,
@@ -107,36 +136,60 @@ class Collisions:
         circs_broad: F64,
         mov_before: F64 | None,
         mov_after: F64 | None,
+        collision_edges: F64 | None = None,
     ) -> tuple[Bool, F64, F64]:
         """Collisions of one step: (collided (N,), final pose, final odometry (N, 3)).
 
         ``pose`` is the pose at the start of the step, ``poses``/``odoms`` (K + 1, N, 3) the
         substep poses, ``speeds`` (K, 4, N) the true and odometry v, w per substep (built
-        from ``v``, ``w`` when None), ``reach`` what the footprint can sweep (N,).
+        from ``v``, ``w`` when None), ``v_true``, ``w_true`` (K, N) the true motion; the
+        footprint can sweep Σ (|v| + |w|·r)·dt plus ``extra_sweep`` (moving obstacles).
         ``circs_broad`` are the circles at the start of the step (moving obstacles),
         ``circs`` at its end; ``margin_speed`` is the moving obstacles' speed.
+        ``collision_edges`` (N, S', 4) (static worlds, with the compiled kernels): where the
+        footprint is more than :data:`PRECHECK_GAP_M` clear of them and of the circles,
+        pymunk is not asked (it would find no contact).
         """
         n = self.n
         k_sub = poses.shape[0] - 1
-        near = self.broad_phase(pose, segs, circs_broad, reach)
+        may_touch = np.zeros((k_sub + 1, n), dtype=bool)
+        if self.compiled:
+            near_mask = np.empty(n, dtype=bool)
+            broad_phase_kernel()(
+                np.ascontiguousarray(pose), np.ascontiguousarray(poses),
+                np.ascontiguousarray(v_true), np.ascontiguousarray(w_true),
+                np.ascontiguousarray(dts), body_radius,
+                np.zeros(n) if extra_sweep is None else np.ascontiguousarray(extra_sweep),
+                segs, circs_broad, circs, not self.moving, self.anchor_xy, self.anchor_clear,
+                margin_speed * dt if self.moving else self._no_margin, near_mask, may_touch,
+            )  # fmt: skip
+            near = near_mask.nonzero()[0]
+        else:
+            sweep = ((np.abs(v_true) + np.abs(w_true) * body_radius) * dts).sum(axis=0)
+            if extra_sweep is not None:
+                sweep += extra_sweep
+            near = self.broad_phase(pose, segs, circs_broad, body_radius + sweep + 1e-6)
+            # per-substep clearance of the envs that may touch: pymunk only where needed
+            if near.size:
+                c_sub = clearance_many(poses[:, near, :2], segs[near], circs[near])
+                margin = margin_speed * dt[near] if self.moving else 0.0
+                may_touch[:, near] = c_sub <= body_radius[near] + margin + 1e-6
         collided = np.zeros(n, dtype=bool)
         final_pose = poses[-1].copy()
         final_odom = odoms[-1].copy()
-        # per-substep clearance of the envs that may touch: pymunk only where it is needed
-        may_touch = np.zeros((k_sub + 1, n), dtype=bool)
-        if near.size:
-            c_sub = clearance_many(poses[:, near, :2], segs[near], circs[near])
-            margin = margin_speed * dt[near] if self.moving else 0.0
-            may_touch[:, near] = c_sub <= body_radius[near] + margin + 1e-6
         if near.size and speeds is None:
             speeds = np.stack([v, w, v, w], axis=1)
         for i in near.tolist():
             assert speeds is not None
             world = worlds[i]
             assert world is not None
+            clear_of = None
+            if self.compiled and not self.moving and collision_edges is not None:
+                clear_of = _precheck(world, collision_edges, circs, i)
             hit = self.narrow_phase(
-                world, i, poses, odoms, speeds, dts, mov_before, mov_after, may_touch[:, i]
-            )
+                world, i, poses, odoms, speeds, dts, mov_before, mov_after, may_touch[:, i],
+                clear_of,
+            )  # fmt: skip
             if hit is not None:
                 collided[i] = True
                 final_pose[i], final_odom[i] = hit
@@ -153,11 +206,17 @@ class Collisions:
         mov_before: F64 | None,
         mov_after: F64 | None,
         may_touch: Bool,
+        clear_of: Callable[[F64], bool] | None = None,
     ) -> tuple[F64, F64] | None:
-        """pymunk contact detection along env i's substeps: (pose, odom) at contact, or None."""
+        """pymunk contact detection along env i's substeps: (pose, odom) at contact, or None.
+
+        ``clear_of(pose)``, when given, says True where the footprint certainly touches
+        nothing (pymunk is then not asked)."""
         k_sub = len(speeds)
 
         def touches(pose: F64, tau: float) -> bool:
+            if clear_of is not None and clear_of(pose):
+                return False
             w.body.position = (float(pose[0]), float(pose[1]))
             w.body.angle = float(pose[2])
             if w.moving_bodies and mov_before is not None and mov_after is not None:

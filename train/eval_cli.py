@@ -37,12 +37,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--reward", default="shaped", help="simulator reward the returns are in (default shaped)"
     )
     parser.add_argument("--out", metavar="FILE", help="write the figures as JSON")
+    _configure_follow_path(parser)
     parser.add_argument(
         "--sensor",
         help="simulated LiDAR profile (default: the simulator's lds01; paper30: the paper's "
         "30 beams over the frontal 180°)",
     )
     add_failure_arguments(parser)
+    from mapless.train.distributed.cluster import add_ray_argument
+
+    add_ray_argument(parser, "the episodes, sharded over Ray tasks")
 
 
 def add_failure_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,16 +62,12 @@ def add_failure_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mapless.train.envs import heldout_env_kwargs, make_vec_env
+    if getattr(args, "follow_path", False):
+        return _run_follow_path(args)
+    from mapless.train.distributed.evaluation import evaluator_for
+    from mapless.train.envs import heldout_env_kwargs
     from mapless.train.errors import TrainError
-    from mapless.train.evaluate import (
-        Place,
-        evaluate,
-        heldout_evaluation,
-        heldout_places,
-        heldout_seed,
-        load_policy,
-    )
+    from mapless.train.evaluate import Place, heldout_evaluation, heldout_places, heldout_seed
 
     if args.episodes < 1:
         raise TrainError(f"--episodes must be >= 1, got {args.episodes}")
@@ -75,41 +75,41 @@ def run(args: argparse.Namespace) -> int:
         raise TrainError("--gif needs --failures DIR")
     if args.failures and args.scenario == "toy":
         raise TrainError("--failures draws simulator episodes; the toy env has no pictures")
-    policy, meta = load_policy(args.policy)
+    policy, meta = _load(args.policy)
     seed = heldout_seed() if args.seed is None else args.seed
     report: dict[str, Any]
-    if args.scenario is None and args.map is None:
-        report = heldout_evaluation(
-            policy,
-            "procedural",
-            episodes=args.episodes,
-            maps=args.map_episodes > 0,
-            map_episodes=max(args.map_episodes, 1),
-            seed=seed,
-            batch=args.batch,
-            env_kwargs=_sim_options(args),
-            per_episode=bool(args.failures),
-        )
-        places = heldout_places("procedural", args.map_episodes > 0, _sim_options(args))
-    else:
-        if args.map is not None:
-            if not Path(args.map).is_file():
-                raise TrainError(f"--map {args.map}: no such file (expected a map_server YAML)")
-            env = make_vec_env(
-                "map", min(args.batch, args.episodes), seed, map_yaml=args.map, **_sim_options(args)
+    # --ray: the episodes (and maps) sharded over Ray tasks; the same numbers as here.
+    with evaluator_for(policy, args.policy, args.ray) as evaluator:
+        if args.scenario is None and args.map is None:
+            report = heldout_evaluation(
+                policy,
+                "procedural",
+                episodes=args.episodes,
+                maps=args.map_episodes > 0,
+                map_episodes=max(args.map_episodes, 1),
+                seed=seed,
+                batch=args.batch,
+                env_kwargs=_sim_options(args),
+                per_episode=bool(args.failures),
+                evaluator=evaluator,
             )
-            map_path = Path(args.map)
-            name = map_path.stem if map_path.stem != "map" else map_path.parent.name
-            place = Place(name, "map", {"map_yaml": args.map, **_sim_options(args)}, True)
+            places = heldout_places("procedural", args.map_episodes > 0, _sim_options(args))
         else:
-            name = args.scenario
-            kwargs = {} if name == "toy" else {**_sim_options(args), **heldout_env_kwargs(name)}
-            env = make_vec_env(name, min(args.batch, args.episodes), seed, **kwargs)
-            place = Place(name, name, kwargs)
-        result = evaluate(env, policy, args.episodes, seed, name).to_dict(per_episode=True)
-        env.close()
-        report = {**result, "results": {name: result}}
-        places = [place]
+            if args.map is not None:
+                if not Path(args.map).is_file():
+                    raise TrainError(f"--map {args.map}: no such file (expected a map_server YAML)")
+                map_path = Path(args.map)
+                name = map_path.stem if map_path.stem != "map" else map_path.parent.name
+                place = Place(name, "map", {"map_yaml": args.map, **_sim_options(args)}, True)
+            else:
+                name = args.scenario
+                kwargs = {} if name == "toy" else {**_sim_options(args), **heldout_env_kwargs(name)}
+                place = Place(name, name, kwargs)
+            result = evaluator(
+                place.scenario, place.env_kwargs, args.episodes, seed, args.batch, name
+            ).to_dict(per_episode=True)
+            report = {**result, "results": {name: result}}
+            places = [place]
     report["policy"] = meta
     report["sensor"] = args.sensor or "lds01"
     if args.failures:
@@ -121,6 +121,56 @@ def run(args: argparse.Namespace) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(text + "\n")
     print(format_table(report["results"], f"policy {meta['path']} ({meta['kind']}), seed {seed}"))
+    return 0
+
+
+# --------------------------------------------------------------------------- --follow-path
+# Long missions: single far goal vs following an A* path (sim/follow.py; docs/deploy.md).
+
+
+def _configure_follow_path(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--follow-path",
+        action="store_true",
+        help="with --map: goals 15-30 m away, each run twice on the same seed, once toward the "
+        "goal and once along an A* path with the node's look-ahead waypoint; reports both "
+        "success rates (--episodes, default 200)",
+    )
+    parser.add_argument(
+        "--lookahead", type=float, default=1.0, help="--follow-path look-ahead (m, default 1.0)"
+    )
+
+
+def _run_follow_path(args: argparse.Namespace) -> int:
+    from mapless.sim import make_env
+    from mapless.sim.follow import MISSION_ENV, compare_missions
+    from mapless.train.errors import TrainError
+
+    if args.map is None or not Path(args.map).is_file():
+        raise TrainError("--follow-path needs --map YAML (a map_server map with far goals)")
+    policy, meta = _load(args.policy)
+    seed = 0 if args.seed is None else args.seed
+    env = make_env("map", map_yaml=args.map, reward=args.reward, **MISSION_ENV)
+    try:
+        report = compare_missions(env, policy, args.episodes, seed, args.lookahead)
+    finally:
+        env.close()
+    report["policy"] = meta
+    report["map"] = args.map
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
+    lines = [f"policy {meta['path']} ({meta['kind']}), map {args.map}, seeds {seed}.."]
+    for mode in ("single_goal", "follow_path"):
+        r = report[mode]
+        lines.append(
+            f"  {mode:12s} {args.episodes:4d} episodes  success {r['success_rate']:6.1%}  "
+            f"collision {r['collision_rate']:6.1%}  timeout {r['timeout_rate']:6.1%}  "
+            f"start distance {r['mean_start_distance_m']:5.1f} m  "
+            f"path {r['mean_path_length_m']:5.1f} m"
+        )
+    print("\n".join(lines))
     return 0
 
 
@@ -173,3 +223,19 @@ def _rate_with_ci(r: dict[str, Any], name: str) -> str:
     if low is None or high is None:
         return f"{rate:.1%}"
     return f"{rate:6.1%} [{100 * low:4.1f}, {100 * high:5.1f}]"
+
+
+def _load(path: str) -> tuple[Any, dict[str, Any]]:
+    """The policy's act function and its description; every env this command builds runs under
+    the default contract, which the policy must match."""
+    from mapless.runtime.contract import Contract
+    from mapless.runtime.policy_loader import load_policy
+
+    loaded = load_policy(path, Contract())
+    describe = getattr(loaded, "describe", None)
+    meta: dict[str, Any] = {
+        "kind": "onnx" if Path(path).suffix == ".onnx" else "checkpoint",
+        "path": str(path),
+        **(describe() if callable(describe) else {}),
+    }
+    return loaded.act, meta

@@ -458,6 +458,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--report-only", action="store_true", help="do not train; rebuild the report from runs"
     )
+    from mapless.train.distributed.cluster import add_ray_argument
+
+    add_ray_argument(parser, "each (arch, seed) as a Ray Tune trial")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -466,7 +469,11 @@ def run(args: argparse.Namespace) -> int:
         suffix = "" if sensor == DEFAULT_SENSOR else f"-{sensor}"
         args.out_dir = f"runs/experiment-paper{suffix}"
     out = Path(args.out_dir)
-    if not args.report_only:
+    if not args.report_only and getattr(args, "ray", None) is not None:
+        from mapless.train.distributed.experiment import run_matrix_ray
+
+        run_matrix_ray(args)
+    elif not args.report_only:
         run_matrix(args)
     runs = []
     for arch in args.archs:

@@ -19,13 +19,14 @@ from typing import Any
 import numpy as np
 
 from mapless.runtime.controller import BatchResult, Controller
+from mapless.runtime.replay.accounting import MessageAccount
 from mapless.runtime.replay.bag import BagTopics, write_error, writer_errors
 from mapless.runtime.replay.cdr import (
     decode_odom_pose,
-    decode_scan,
     decode_twist,
     header_stamp_s,
     odom_pose,
+    scan_fields,
     twist_of,
 )
 from mapless.runtime.replay.messages import LASER_SCAN, ODOMETRY, TF_MESSAGE, TF_TOPICS, TWIST
@@ -47,7 +48,8 @@ class ReplayLoop:
     """Feeds one open bag's scan, odometry and command messages to a controller.
 
     After :meth:`run`, ``table`` holds one row per decoded scan, ``cmd_ns``/``cmd_values`` the
-    recorded commands, and the counters what was read, skipped or undecodable.
+    recorded commands, ``account`` what was read of what the bag's index promises (lost
+    messages included), and the odometry counters.
 
     Args:
         reader: an open rosbags AnyReader.
@@ -57,7 +59,7 @@ class ReplayLoop:
         have_odom: whether the bag's odometry is used; without it the robot stands still at
             the origin with always-fresh odometry.
         out_dir: where outputs are written (named in write errors).
-        label: the bag's name in progress messages.
+        bag_path: the bag (named in progress messages and the loss report).
     """
 
     def __init__(
@@ -68,7 +70,7 @@ class ReplayLoop:
         out_bag: OutputBag | None,
         have_odom: bool,
         out_dir: Path,
-        label: str,
+        bag_path: Path,
     ) -> None:
         self.reader = reader
         self.topics = topics
@@ -76,12 +78,11 @@ class ReplayLoop:
         self.out_bag = out_bag
         self.have_odom = have_odom
         self.out_dir = out_dir
-        self.label = label
+        self.label = bag_path.name
         self.total = topics.scan.count
         self.table = StepTable(capacity=max(16, self.total))
         self.odom_count = 0
         self.bad_odom = 0
-        self.undecodable: dict[str, int] = {}
         self.cmd_ns: list[int] = []
         self.cmd_values: list[tuple[float, float]] = []
         self._ros1 = not reader.is2
@@ -91,13 +92,14 @@ class ReplayLoop:
         self._pose: Pose = _NO_POSE
         self._pose_s = math.nan
         # Scans of one geometry wait here and go to the controller as one batch:
-        # (t_ns, header stamp, scan, pose, pose time).
+        # (t_ns, header stamp, ranges as little-endian float32 bytes, pose, pose time).
         self._pending: list[tuple[int, float, Any, Pose, float]] = []
         self._pending_key: tuple[Any, ...] | None = None
         # Messages for the output bag since the last flush: (connection, t_ns, raw, row in
         # the pending batch or -1 for a message that is not a scan).
         self._outbox: list[tuple[Any, int, Any, int]] = []
         self._next_log = time.perf_counter() + PROGRESS_EVERY_S
+        self.account = MessageAccount(reader, self.connections(), bag_path)
 
     def connections(self) -> list[Any]:
         """The reader's connections that the loop reads."""
@@ -116,7 +118,7 @@ class ReplayLoop:
         """Read every message of the chosen topics, in recording order."""
         scan_name = self.topics.scan.name
         odom_name = self.topics.odom.name if self.topics.odom is not None else None
-        for conn, t_ns, raw in self.reader.messages(connections=self.connections()):
+        for conn, t_ns, raw in self.account.messages():
             topic = conn.topic
             if topic == scan_name:
                 self._on_scan(conn, t_ns, raw)
@@ -136,34 +138,32 @@ class ReplayLoop:
 
     # ----------------------------------------------------------------------- messages
 
-    def _deserialize(self, conn: Any, raw: Any) -> Any:
+    def _deserialize(self, conn: Any, t_ns: int, raw: Any) -> Any:
         """rosbags' decoding (for what the fast decoders do not take), or None when the
-        message is damaged: then it is counted and skipped."""
+        message is damaged: then it is counted as lost and skipped."""
         try:
             return self.reader.deserialize(raw, conn.msgtype)
         except Exception as exc:  # one damaged message: skip it, count it, go on
-            self.undecodable[conn.topic] = self.undecodable.get(conn.topic, 0) + 1
+            self.account.undecodable(conn.topic, t_ns)
             logger.debug("cannot decode a %s on %s: %s", conn.msgtype, conn.topic, exc)
             return None
 
     def _on_scan(self, conn: Any, t_ns: int, raw: Any) -> None:
-        scan: Any = decode_scan(raw, self._ros1)
-        if scan is None:
-            scan = self._deserialize(conn, raw)
+        fields = scan_fields(raw, self._ros1)
+        if fields is not None:
+            a_min, _, a_inc, r_min, r_max, offset, count, frame, stamp_s = fields
+            ranges = raw[offset : offset + 4 * count]  # little-endian float32 bytes
+        else:
+            scan = self._deserialize(conn, t_ns, raw)
             if scan is None:
                 return
             stamp_s = header_stamp_s(scan)
             frame = str(getattr(getattr(scan, "header", None), "frame_id", ""))
-        else:
-            stamp_s, frame = scan.stamp_s, scan.frame_id
-        key = (
-            scan.angle_min,
-            scan.angle_increment,
-            scan.range_min,
-            scan.range_max,
-            int(np.size(scan.ranges)),
-            frame,
-        )
+            a_min, a_inc = scan.angle_min, scan.angle_increment
+            r_min, r_max = scan.range_min, scan.range_max
+            ranges = np.asarray(scan.ranges, dtype="<f4").tobytes()
+            count = len(ranges) // 4
+        key = (a_min, a_inc, r_min, r_max, count, frame)
         if key != self._pending_key or len(self._pending) >= REPLAY_BATCH:
             self._flush()
             self._pending_key = key
@@ -171,12 +171,12 @@ class ReplayLoop:
             self._pose, self._pose_s = (0.0, 0.0, 0.0), t_ns * 1e-9
         if self.out_bag is not None:
             self._outbox.append((conn, t_ns, raw, len(self._pending)))
-        self._pending.append((t_ns, stamp_s, scan, self._pose, self._pose_s))
+        self._pending.append((t_ns, stamp_s, ranges, self._pose, self._pose_s))
 
     def _on_odom(self, conn: Any, t_ns: int, raw: Any) -> None:
         odom = decode_odom_pose(raw, self._ros1)
         if odom is None:
-            msg = self._deserialize(conn, raw)
+            msg = self._deserialize(conn, t_ns, raw)
             if msg is None:
                 return
             odom = odom_pose(msg)
@@ -191,7 +191,7 @@ class ReplayLoop:
     def _on_command(self, conn: Any, t_ns: int, raw: Any) -> None:
         cmd = decode_twist(raw, self._cmd_type, self._ros1)
         if cmd is None:
-            msg = self._deserialize(conn, raw)
+            msg = self._deserialize(conn, t_ns, raw)
             if msg is None:
                 return
             cmd = twist_of(msg, self._cmd_type)
@@ -210,7 +210,10 @@ class ReplayLoop:
         batch: BatchResult | None = None
         if pending and self._pending_key is not None:
             a_min, a_inc, r_min, r_max, beams, frame = self._pending_key
-            ranges = np.stack([np.asarray(row[2].ranges) for row in pending])
+            # One array for the batch from the scans' range bytes (one copy, no per-scan
+            # numpy call).
+            ranges = np.frombuffer(b"".join([row[2] for row in pending]), dtype="<f4")
+            ranges = ranges.reshape(len(pending), beams)
             poses = np.array([row[3] for row in pending], dtype=np.float64)
             batch = self.controller.on_scan_batch(
                 ranges,
