@@ -215,6 +215,32 @@ def test_checkpoint_missing_and_corrupt(tmp_path: Path) -> None:
         read_checkpoint(foreign)
 
 
+def test_checkpoint_refuses_garbled_tensors(tmp_path: Path) -> None:
+    """torch's zip container does not check its data: the tensor digest does."""
+    model, _ = _trained_model()
+    optimizer = torch.optim.Adam(model.parameters())
+    path = save_checkpoint(tmp_path / "ck.pt", model, optimizer)
+    assert read_checkpoint(path)["tensor_sha256"]  # intact: loads
+    # one weight changed after saving (what garbled bytes inside a tensor blob amount to)
+    data = torch.load(path, weights_only=True)
+    key = next(iter(data["model_state"]))
+    data["model_state"][key].view(-1)[0] += 1.0
+    torch.save(data, tmp_path / "changed.pt")
+    with pytest.raises(TrainError, match="SHA-256 of its tensors differs"):
+        load_checkpoint(tmp_path / "changed.pt")
+    # 512 garbage bytes in the middle of the file: refused, whichever check sees it first
+    raw = bytearray(path.read_bytes())
+    mid = len(raw) // 2
+    raw[mid : mid + 512] = np.random.default_rng(0).integers(0, 256, 512, np.uint8).tobytes()
+    (tmp_path / "garbled.pt").write_bytes(bytes(raw))
+    with pytest.raises(TrainError, match="corrupt"):
+        load_checkpoint(tmp_path / "garbled.pt")
+    # a checkpoint from before the digest still loads (the shipped one, for instance)
+    del data["tensor_sha256"]
+    torch.save(data, tmp_path / "old.pt")
+    assert "tensor_sha256" not in read_checkpoint(tmp_path / "old.pt")
+
+
 class _Evil:
     def __reduce__(self) -> tuple[object, tuple[str]]:
         return (os.system, ("echo pwned",))

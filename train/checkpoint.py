@@ -26,6 +26,7 @@ the target, so a crash or kill never leaves a half-written checkpoint under the 
 
 from __future__ import annotations
 
+import hashlib
 import os
 import platform
 from importlib import metadata
@@ -61,6 +62,37 @@ def package_versions() -> dict[str, str]:
     return versions
 
 
+#: Key of the SHA-256 over every tensor of the checkpoint (weights and optimizer state).
+DIGEST_KEY = "tensor_sha256"
+
+
+def tensor_digest(obj: Any) -> str:
+    """SHA-256 over every tensor in ``obj`` (nested dicts/lists; keys in sorted order), with
+    each tensor's dtype and shape: torch's zip container does not check its data, so garbled
+    bytes in a weight would otherwise load as different weights."""
+    h = hashlib.sha256()
+
+    def walk(x: Any) -> None:
+        if isinstance(x, torch.Tensor):
+            t = x.detach().cpu().contiguous()
+            h.update(f"{t.dtype}{tuple(t.shape)}".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+        elif isinstance(x, dict):
+            for k in sorted(x, key=str):
+                h.update(str(k).encode())
+                walk(x[k])
+        elif isinstance(x, list | tuple):
+            for v in x:
+                walk(v)
+
+    walk(obj)
+    return h.hexdigest()
+
+
+def _tensors(checkpoint: dict[str, Any]) -> dict[str, Any]:
+    return {k: checkpoint.get(k) for k in ("model_state", "optimizer_state")}
+
+
 def build_checkpoint(
     model: ActorCritic,
     optimizer: torch.optim.Optimizer | None = None,
@@ -71,7 +103,7 @@ def build_checkpoint(
 ) -> dict[str, Any]:
     """The checkpoint dict for a model (see the module docstring for its keys)."""
     contract = contract or Contract()
-    return {
+    checkpoint: dict[str, Any] = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "model_config": model.config.to_dict(),
@@ -85,6 +117,8 @@ def build_checkpoint(
         "global_step": int(global_step),
         "extra": dict(extra or {}),
     }
+    checkpoint[DIGEST_KEY] = tensor_digest(_tensors(checkpoint))
+    return checkpoint
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> Path:
@@ -139,6 +173,12 @@ def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
             f"checkpoint {p} has format version {data['format_version']}, newer than this "
             f"mapless ({FORMAT_VERSION}); upgrade mapless"
         )
+    recorded = data.get(DIGEST_KEY)  # checkpoints written before the digest have none
+    if recorded is not None and tensor_digest(_tensors(data)) != recorded:
+        raise TrainError(
+            f"checkpoint {p} is corrupt: the SHA-256 of its tensors differs from the one "
+            f"recorded when it was saved ({str(recorded)[:16]}...): garbled bytes"
+        )
     return data
 
 
@@ -183,6 +223,7 @@ def load_checkpoint(
 
 
 __all__ = [
+    "DIGEST_KEY",
     "FORMAT",
     "FORMAT_VERSION",
     "atomic_torch_save",
@@ -193,4 +234,5 @@ __all__ = [
     "package_versions",
     "read_checkpoint",
     "save_checkpoint",
+    "tensor_digest",
 ]
