@@ -2,7 +2,7 @@
 
 1. ``$MAPLESS_SHARED_DATA``, when set;
 2. else ``../shared/data`` beside the repository, but only when mapless runs from a source
-   checkout (:func:`mapless.runtime.version.source_checkout`; a wheel has no repository);
+   checkout (:func:`checkout_root`; an installed wheel has no repository around it);
 3. else :func:`shared_data_root` raises an error that names both.
 
 :func:`find_shared_data` is the same lookup for optional uses (demo bags, held-out maps):
@@ -16,7 +16,6 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from mapless.runtime.errors import MaplessRuntimeError
-from mapless.runtime.version import source_checkout
 
 #: The environment variable that points at the shared data folder.
 ENV_VAR = "MAPLESS_SHARED_DATA"
@@ -36,8 +35,18 @@ SHARED_MAPS: dict[str, str] = {
 }
 
 
+def checkout_root() -> Path | None:
+    """The source checkout this package is imported from, or None when it is installed.
+
+    A checkout is recognised by its ``pyproject.toml`` next to the ``runtime/`` folder that
+    holds this module (in a wheel, ``runtime/`` is ``site-packages/mapless/runtime``).
+    """
+    root = Path(__file__).resolve().parent.parent
+    return root if (root / "pyproject.toml").is_file() else None
+
+
 def _checkout_data() -> Path | None:
-    checkout = source_checkout()
+    checkout = checkout_root()
     return checkout.parent / "shared" / "data" if checkout is not None else None
 
 
@@ -93,6 +102,7 @@ __all__ = [
     "ENV_VAR",
     "SHARED_BAGS",
     "SHARED_MAPS",
+    "checkout_root",
     "existing_shared",
     "find_shared_data",
     "shared_data_root",

@@ -149,7 +149,7 @@ def test_a_wrong_environment_variable_is_an_error_not_a_fallback(
 
 def test_data_root_falls_back_to_the_checkout(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv(data.ENV_VAR, raising=False)
-    checkout = data.source_checkout()
+    checkout = data.checkout_root()
     assert checkout is not None and (checkout / "runtime" / "data.py").is_file()
     beside = checkout.parent / "shared" / "data"
     if beside.is_dir():
@@ -163,7 +163,7 @@ def test_an_installed_package_without_the_variable_names_both(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.delenv(data.ENV_VAR, raising=False)
-    monkeypatch.setattr(data, "source_checkout", lambda: None)
+    monkeypatch.setattr(data, "checkout_root", lambda: None)
     assert data.find_shared_data() is None
     with pytest.raises(MaplessRuntimeError) as err:
         data.shared_data_root()
