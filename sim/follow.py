@@ -21,10 +21,10 @@ import numpy.typing as npt
 
 from mapless.runtime.contract import build_state
 from mapless.runtime.path_follow import PathFollower
+from mapless.sim.outcomes import Outcome
 from mapless.sim.planning import path_length, plan_path
 
 Policy = Callable[[npt.NDArray[np.float32]], Any]
-OUTCOMES = {1: "goal", 2: "collision", 3: "timeout"}
 
 #: Long-mission episodes: goals 15-30 m away through the map, up to 3x the straight line.
 MISSION_ENV = {
@@ -80,7 +80,7 @@ def run_mission(
         obs, _, terminated, truncated, info = env.step(action)
         steps += 1
         if terminated or truncated:
-            outcome = OUTCOMES.get(int(info["episode_outcome"]), "timeout")
+            outcome = Outcome.label_of(info["episode_outcome"])  # terminated/truncated: 1-3
             break
     return MissionResult(
         outcome, steps, start_distance, path_length(path), float(info["goal_distance"])

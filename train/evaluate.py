@@ -221,18 +221,6 @@ def local_evaluator(policy: Policy) -> EnvEvaluator:
     return run
 
 
-def load_policy(
-    path: str | Path, contract: Contract | None = None
-) -> tuple[Policy, dict[str, Any]]:
-    """Old name: use :func:`mapless.runtime.policy_loader.load_policy` (and ``.describe()``).
-    Kept only while other branches move over; to be removed (see /work/notes/board.md)."""
-    from mapless.runtime.policy_loader import load_policy as the_loader
-
-    loaded = the_loader(path, contract if contract is not None else Contract())
-    describe = getattr(loaded, "describe", None)
-    return loaded.act, dict(describe()) if callable(describe) else {"path": str(path)}
-
-
 def shared_maps() -> dict[str, Path]:
     """The real map_server maps in the shared data (:mod:`mapless.runtime.data`) that exist on
     this machine, by name."""
@@ -326,7 +314,6 @@ __all__ = [
     "heldout_evaluation",
     "heldout_places",
     "heldout_seed",
-    "load_policy",
     "local_evaluator",
     "run_episodes",
     "torch_policy",
