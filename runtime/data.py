@@ -2,7 +2,7 @@
 
 1. ``$MAPLESS_SHARED_DATA``, when set;
 2. else ``../shared/data`` beside the repository, but only when mapless runs from a source
-   checkout (:func:`checkout_root`; an installed wheel has no repository around it);
+   checkout (:func:`checkout_root`; a wheel has no repository);
 3. else :func:`shared_data_root` raises an error that names both.
 
 :func:`find_shared_data` is the same lookup for optional uses (demo bags, held-out maps):
