@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from PIL import Image
 
 from mapless.runtime.stats import wilson_interval
+from mapless.sim.outcomes import Outcome
 from mapless.train import eval_cli
 from mapless.train.checkpoint import save_checkpoint
 from mapless.train.errors import TrainError
@@ -21,7 +22,6 @@ from mapless.train.eval_cli import format_table
 from mapless.train.evaluate import EvalResult
 from mapless.train.failures import CATEGORIES, GIF_MAX_FRAMES, failure_category
 from mapless.train.models import ActorCritic, ModelConfig
-from mapless.train.ppo import OUTCOME_COLLISION, OUTCOME_GOAL, OUTCOME_TIMEOUT
 
 
 def test_wilson_reference_values() -> None:
@@ -48,7 +48,7 @@ def test_wilson_contains_the_rate_and_narrows(trials: int, data: st.DataObject) 
 
 
 def test_eval_result_reports_intervals_and_table() -> None:
-    outcomes = [OUTCOME_GOAL] * 18 + [OUTCOME_COLLISION] + [OUTCOME_TIMEOUT]
+    outcomes = [Outcome.GOAL] * 18 + [Outcome.COLLISION] + [Outcome.TIMEOUT]
     result = EvalResult.from_episodes(outcomes, [1.0] * 20, [10] * 20, seed=0, scenario="x")
     data = result.to_dict(per_episode=False)
     assert (data["success_ci95_low"], data["success_ci95_high"]) == wilson_interval(18, 20)

@@ -268,11 +268,6 @@ class EpisodeRecord:
     outcome: int  # a mapless.sim Outcome code (RUNNING when the env does not say)
 
 
-# Old names of the outcome codes: use mapless.sim.outcomes.Outcome. Kept only while other
-# branches (transfer, ray) move over; to be removed (see /work/notes/board.md).
-OUTCOME_GOAL, OUTCOME_COLLISION, OUTCOME_TIMEOUT = Outcome.GOAL, Outcome.COLLISION, Outcome.TIMEOUT
-
-
 @dataclass
 class RolloutState:
     """What carries over between rollouts: the current obs and per-env episode accumulators."""
