@@ -5,7 +5,9 @@ Real processes, really killed (SIGKILL: no handler, no cleanup) while they write
 killed once its temporary output exists (a checkpoint after the second one, the export's
 temporary ONNX file, replay's hidden partial folder). Afterwards every file under a final name
 is complete (it loads), and anything else is one of the hidden temporaries the writers use
-(``.NAME.*.tmp``, ``.OUT.partial-*``), which no reader picks up.
+(``.NAME.PID.*.tmp``, ``.OUT.partial-PID-*``), which no reader picks up; the next write of the
+same output (resume, re-export, replay again) removes those of dead writers
+(mapless.runtime.atomic), so nothing is left behind.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from mapless.runtime.assets import policy_onnx
 
 REPO = Path(__file__).resolve().parent.parent
 CHECKPOINT = REPO / "train" / "pretrained" / "policy.pt"
-HIDDEN_TEMP = re.compile(r"^\.[^/]+\.(tmp|partial-[0-9a-f]+)$|^\.[^/]+\.[A-Za-z0-9_]+\.tmp$")
+HIDDEN_TEMP = re.compile(r"^\.[^/]+\.(\d+\.\w+\.tmp|partial-\d+\.[0-9a-f]+)$")
 
 
 def _start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
@@ -102,6 +104,7 @@ def test_kill_during_training_then_resume(tmp_path: Path) -> None:
     _model, after = load_checkpoint(last)
     assert int(after["global_step"]) >= step + batch, (step, after["global_step"])
     assert (run_dir / "summary.json").is_file()
+    assert [p.name for p in run_dir.iterdir() if p.name.endswith(".tmp")] == []
 
 
 @pytest.mark.timeout(120)
@@ -112,6 +115,11 @@ def test_kill_during_export_leaves_no_onnx(tmp_path: Path) -> None:
     _kill_when(proc, lambda: any(tmp_path.glob(".policy.onnx.*.tmp")), log, timeout=90)
     assert not out.exists(), "a killed export left policy.onnx behind"
     assert _partial_files(tmp_path, {"export.log"}) == []
+    from mapless.runtime.atomic import atomic_write
+
+    with atomic_write(out) as fh:  # the next write of policy.onnx (as a re-export does it)
+        fh.write(b"x")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["export.log", "policy.onnx"]
 
 
 @pytest.mark.timeout(120)
@@ -135,3 +143,8 @@ def test_kill_during_replay_leaves_no_output_folder(tmp_path: Path) -> None:
     _kill_when(proc, lambda: any(tmp_path.glob(".replay_out.partial-*")), log, timeout=60)
     assert not out.exists(), "a killed replay left its output folder behind"
     assert _partial_files(tmp_path, {"long_bag", "replay.log"}) == []
+    from mapless.cli import main
+
+    short = write_ros2_bag(tmp_path / "short_bag", simple_bag_messages(typestore(), n_scans=20))
+    assert main(["replay", str(short), "--model", str(policy_onnx()), "--out", str(out)]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []

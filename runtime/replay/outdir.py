@@ -9,6 +9,7 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
+from mapless.runtime.atomic import remove_stale_temporaries, temp_prefix
 from mapless.runtime.errors import MaplessRuntimeError
 
 
@@ -22,7 +23,8 @@ def _prepare_out_dir(out_dir: Path, overwrite: bool) -> Path:
                 f"output folder {str(out_dir)!r} exists and is not empty; choose another --out "
                 "or pass --force to replace it"
             )
-    tmp = out_dir.parent / f".{out_dir.name}.partial-{uuid.uuid4().hex[:8]}"
+    remove_stale_temporaries(out_dir, kind="partial-")  # left by a killed replay
+    tmp = out_dir.parent / f"{temp_prefix(out_dir, 'partial-')}{uuid.uuid4().hex[:8]}"
     try:
         out_dir.parent.mkdir(parents=True, exist_ok=True)
         tmp.mkdir()
