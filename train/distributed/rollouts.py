@@ -57,7 +57,6 @@ class RolloutPart:
     rng_state: torch.Tensor
     pid: int
     node_id: str
-    restarted: bool
 
 
 class RolloutWorker:
@@ -81,8 +80,7 @@ class RolloutWorker:
         self.buffer = RolloutBuffer.empty(
             ppo.num_steps, self.num_envs, model.obs_dim, model.action_dim
         )
-        self.rollout: RolloutState | None = None
-        self.fresh = True
+        self.rollout: RolloutState | None = None  # None: new, or restarted by Ray
 
     def start_segment(self, seed: int) -> None:
         """Reset this worker's envs for a segment (env seeds as in the local trainer)."""
@@ -94,8 +92,7 @@ class RolloutWorker:
         """One rollout with ``weights``, sampling from ``rng_state``."""
         from mapless.train.ppo import collect_rollout
 
-        restarted = self.rollout is None  # a restarted actor: its segment state is gone
-        if self.rollout is None:
+        if self.rollout is None:  # a restarted actor: its segment state is gone
             self.start_segment(segment_seed)
         assert self.rollout is not None
         self.model.load_state_dict(weights)
@@ -109,9 +106,7 @@ class RolloutWorker:
             rng_state=torch.get_rng_state(),
             pid=os.getpid(),
             node_id=node_id(),
-            restarted=restarted and not self.fresh,
         )
-        self.fresh = False
         return part
 
     def pid(self) -> int:
@@ -191,7 +186,7 @@ class DistributedTrainer(Trainer):  # type: ignore[misc]  # (Any when mypy runs 
             offset += part.buffer.rewards.shape[1]
         torch.set_rng_state(parts[0].rng_state)
         pids = [p.pid for p in parts]
-        if pids != self.worker_pids or any(p.restarted for p in parts):
+        if pids != self.worker_pids:
             log.warning("rollout worker restarted: pids %s -> %s", self.worker_pids, pids)
             self.worker_pids = pids
             self._log_workers("restarted", [p.node_id for p in parts])
