@@ -168,6 +168,33 @@ def test_one_rollout_worker_repeats_the_local_run(
     assert _rows(run_dir / "metrics.csv", drop) == _rows(local_toy_run / "metrics.csv", drop)
 
 
+def test_killed_rollout_worker_is_restarted(cluster: LocalCluster, tmp_path: Path) -> None:
+    """kill -9 of a rollout actor's process mid-run: Ray restarts it, the run finishes."""
+    run_dir = tmp_path / "killed"
+    args = ["train", *TOY, "--total-steps", "4096", "--eval-every", "4", "--run-dir", str(run_dir)]
+    proc = subprocess.Popen(
+        [str(MAPLESS), *args, "--rollout-workers", "2", "--ray", cluster.address],
+        env=cluster.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    killed = 0
+    try:
+        deadline = time.monotonic() + 180
+        log = run_dir / "rollout_workers.jsonl"
+        while not killed and proc.poll() is None and time.monotonic() < deadline:
+            if log.exists() and (run_dir / "metrics.csv").exists():
+                killed = json.loads(log.read_text().splitlines()[0])["pids"][1]
+                os.kill(killed, 9)
+            time.sleep(0.05)
+        out, _ = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert killed and proc.returncode == 0, out[-4000:]
+    events = [json.loads(line) for line in (run_dir / "rollout_workers.jsonl").open()]
+    assert events[-1]["event"] == "restarted" and killed not in events[-1]["pids"], events
+    assert json.loads((run_dir / "summary.json").read_text())["updates"] == 16
+
+
 def test_sharded_eval_same_numbers_as_local(
     cluster: LocalCluster, local_toy_run: Path, tmp_path: Path
 ) -> None:
