@@ -138,12 +138,24 @@ class LocalCluster:
         _kill(pids)
         return pids
 
+    def markers(self) -> list[str]:
+        """Command-line fragments that only this cluster's processes have: its temp dir, its
+        nodes' node-manager ports, its GCS port (the Ray client server names only that)."""
+        gcs_port = self.address.rsplit(":", 1)[1]
+        return [
+            str(self.temp_dir),
+            f"--node_manager_port={self.worker_base}",
+            f"--node_manager_port={self.head_base}",
+            f":{gcs_port} ",
+        ]
+
+    def leftovers(self) -> list[int]:
+        return sorted({pid for m in self.markers() for pid in self.processes(m)})
+
     def stop(self) -> None:
         """Kill every process of this cluster (by pid), nothing else."""
         for _ in range(3):
-            pids = self.processes(str(self.temp_dir))
-            pids += self.processes(f"--node_manager_port={self.worker_base}")
-            pids += self.processes(f"--node_manager_port={self.head_base}")
+            pids = self.leftovers()
             if not pids:
                 return
             _kill(pids)

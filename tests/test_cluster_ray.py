@@ -36,7 +36,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
         yield c
     finally:
         c.stop()
-        assert not c.processes(str(c.temp_dir)), "cluster processes left running"
+        assert not c.leftovers(), "cluster processes left running"
 
 
 def _ok(done: subprocess.CompletedProcess[str]) -> str:
