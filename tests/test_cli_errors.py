@@ -161,7 +161,7 @@ COMMANDS: dict[str, tuple[tuple[str, ...], Callable[[Path, Path], list[str]]]] =
 #: a ROS 1 chunk of these small uncompressed bags are read as message data: only checking the
 #: chunk CRC (MCAP) or the record structure could refuse them (14.4, replay).
 PENDING = {
-    ("garbled", "ckpt"): "integrity hash of checkpoints (issue 14.5, transfer)",
+    # garbled checkpoints are refused by their tensor digest (train/checkpoint.py)
     ("garbled", "mcap"): "MCAP chunk CRC not verified by the bag reader (issue 14.4, replay)",
     ("garbled", "ros1"): "garbage in a ROS 1 chunk reads as data (issue 14.4, replay)",
 }
