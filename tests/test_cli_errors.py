@@ -156,8 +156,8 @@ COMMANDS: dict[str, tuple[tuple[str, ...], Callable[[Path, Path], list[str]]]] =
 }
 
 #: Cases whose fix lies in another area (issue 14): not run here until it lands. Garbled
-#: weights pass every format check; only an integrity hash can refuse them (ONNX files have
-#: one, runtime/integrity.py; checkpoints not yet). 512 garbage bytes inside an MCAP chunk or
+#: weights pass every format check; only an integrity hash can refuse them (ONNX files:
+#: runtime/integrity.py; checkpoints: their tensor digest). 512 garbage bytes inside an MCAP chunk or
 #: a ROS 1 chunk of these small uncompressed bags are read as message data: only checking the
 #: chunk CRC (MCAP) or the record structure could refuse them (14.4, replay).
 PENDING = {
