@@ -181,8 +181,12 @@ def write_ros2_bag(
     store: Any | None = None,
     storage: str = "sqlite3",
     topics: Sequence[tuple[str, str]] = (),
+    chunk_crcs: bool = True,
 ) -> Path:
-    """Write a ROS 2 bag with the rosbags writer (``topics``: extra, possibly empty, topics)."""
+    """Write a ROS 2 bag with the rosbags writer (``topics``: extra, possibly empty, topics).
+
+    An MCAP bag gets the chunk CRCs that ``ros2 bag record`` writes (rosbags leaves them 0)
+    unless ``chunk_crcs`` is False."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     store = store or typestore()
@@ -195,6 +199,10 @@ def write_ros2_bag(
                 conns[topic] = writer.add_connection(topic, msgtype, typestore=store)
         for m in msgs:
             writer.write(conns[m.topic], m.t_ns, store.serialize_cdr(m.msg, m.msgtype))
+    if storage == "mcap" and chunk_crcs:
+        from mapless.runtime.replay.mcap_crc import write_chunk_crcs
+
+        assert write_chunk_crcs(next(path.glob("*.mcap"))) > 0
     return path
 
 

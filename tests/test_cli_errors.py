@@ -155,15 +155,15 @@ COMMANDS: dict[str, tuple[tuple[str, ...], Callable[[Path, Path], list[str]]]] =
     ),
 }
 
-#: Cases whose fix lies in another area (issue 14): not run here until it lands. Garbled
-#: weights pass every format check; only an integrity hash can refuse them (ONNX files:
-#: runtime/integrity.py; checkpoints: their tensor digest). 512 garbage bytes inside an MCAP chunk or
-#: a ROS 1 chunk of these small uncompressed bags are read as message data: only checking the
-#: chunk CRC (MCAP) or the record structure could refuse them (14.4, replay).
+#: Cases not run here (issue 14). Garbled weights pass every format check; only an integrity
+#: hash can refuse them (ONNX files: runtime/integrity.py; checkpoints: their tensor digest).
+#: Garbage inside an MCAP chunk is refused by the chunk's CRC (the MCAP bags here carry CRCs,
+#: as `ros2 bag record` writes them: runtime/replay/mcap_crc.py). ROS 1 chunks have no CRC.
 PENDING = {
-    # garbled checkpoints are refused by their tensor digest (train/checkpoint.py)
-    ("garbled", "mcap"): "MCAP chunk CRC not verified by the bag reader (issue 14.4, replay)",
-    ("garbled", "ros1"): "garbage in a ROS 1 chunk reads as data (issue 14.4, replay)",
+    ("garbled", "ros1"): (
+        "ROS 1 chunks have no checksum: garbage inside a ROS 1 chunk that keeps the record "
+        "structure cannot be detected"
+    ),
 }
 
 

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from mapless.runtime.replay.mcap_crc import BadChunk, mcap_files, verify_mcap_chunks
+
 logger = logging.getLogger(__name__)
 
 #: A gap between two messages of a topic counts as missing messages when it is longer than
@@ -73,6 +75,13 @@ class MessageAccount:
             acc.expected += int(getattr(c, "msgcount", 0) or 0)
         self.read_error: str | None = None
         self._chunk_notes: list[str] = []
+        #: MCAP chunks whose CRC does not match, found by one pass before reading.
+        self.bad_chunks: list[BadChunk] = []
+        for path in mcap_files(list(getattr(reader, "paths", []))):
+            try:
+                self.bad_chunks += verify_mcap_chunks(path)
+            except OSError as exc:  # the reader reports an unreadable file itself
+                logger.debug("MCAP chunk CRCs of %s not checked: %s", path, exc)
         self.last_t_ns: int | None = None
         try:
             self.start_ns, self.end_ns = int(reader.start_time), int(reader.end_time)
@@ -116,8 +125,9 @@ class MessageAccount:
 
     @property
     def complete(self) -> bool:
-        """Whether every promised message was read and decoded, without a read error."""
-        return self.lost == 0 and self.read_error is None
+        """Whether every promised message was read and decoded, without a read error or a
+        damaged chunk."""
+        return self.lost == 0 and self.read_error is None and not self.bad_chunks
 
     def _missing_span(self, acc: TopicAccount) -> str:
         """Where a topic's missing messages were: its largest gap, or the end or start."""
@@ -198,6 +208,7 @@ class MessageAccount:
                     f"{acc.topic}: {acc.undecodable} message(s) could not be decoded "
                     f"(damaged data) at {at}{more}"
                 )
+        lines += [c.describe(t0) for c in self.bad_chunks]
         lines += self._chunk_notes
         if self.read_error is not None:
             after = (
@@ -212,7 +223,7 @@ class MessageAccount:
         """One line: how many messages were lost and where."""
         expected = sum(a.expected for a in self.topics.values())
         where = "; ".join(self.problems())
-        if self.read_error is not None:
+        if self.read_error is not None or self.bad_chunks:
             head = f"cannot read all of bag {str(self.bag)!r}: it looks corrupt or truncated"
         else:
             head = f"bag {str(self.bag)!r} is incomplete"
@@ -225,6 +236,18 @@ class MessageAccount:
         return {
             "lost": self.lost,
             "read_error": self.read_error,
+            "bad_chunks": [
+                {
+                    "file": c.file.name,
+                    "index": c.index,
+                    "offset": c.offset,
+                    "start_ns": c.start_ns,
+                    "end_ns": c.end_ns,
+                    "messages": c.messages,
+                    "detail": c.detail,
+                }
+                for c in self.bad_chunks
+            ],
             "topics": [
                 {
                     "topic": a.topic,

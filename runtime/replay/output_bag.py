@@ -16,6 +16,7 @@ from mapless.runtime.markers import goal_polar, policy_markers
 from mapless.runtime.replay.bag import BagTopics, rosbags_modules, typestore
 from mapless.runtime.replay.cdr import cdr_float64_array, cdr_string, cdr_twist
 from mapless.runtime.replay.marker_cdr import cdr_marker_array
+from mapless.runtime.replay.mcap_crc import mcap_files, write_chunk_crcs
 from mapless.runtime.replay.messages import (
     FLOAT64_ARRAY,
     LASER_SCAN,
@@ -70,6 +71,7 @@ class OutputBag:
         self.store = typestore()
         self.is_ros1 = not reader.is2
         self.reader = reader
+        self.path = path
         self.writer = rosbag2.Writer(path, version=9, storage_plugin=rosbag2.StoragePlugin.MCAP)
         self.writer.open()
         add = self.writer.add_connection
@@ -155,3 +157,5 @@ class OutputBag:
 
     def close(self) -> None:
         self.writer.close()
+        for mcap in mcap_files([self.path]):  # a checksum on every chunk, like ros2 bag record
+            write_chunk_crcs(mcap)

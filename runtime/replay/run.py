@@ -330,7 +330,8 @@ class _BagReplay:
             end = last_odom_pose(reader, topics.odom)
             if end is None:
                 raise MaplessRuntimeError(
-                    f"odometry topic {topics.odom.name!r} has no readable message"
+                    f"odometry topic {topics.odom.name!r} of bag {str(self.bag_path)!r} has no "
+                    "readable message: the bag looks corrupt"
                 )
             xy = (end[0], end[1])
             info = {"source": "end of recording (last odometry pose)", "frame": "odometry"}
