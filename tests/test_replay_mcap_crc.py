@@ -169,3 +169,15 @@ def test_replay_output_bag_carries_crcs(tmp_path: Path) -> None:
     (mcap,) = mcap_files([tmp_path / "out" / "replay_bag"])
     assert chunk_crcs(mcap) and all(chunk_crcs(mcap))
     assert verify_mcap_chunks(mcap) == []
+
+
+def test_one_damaged_chunk_holding_all_odometry_is_named(tmp_path: Path) -> None:
+    """The goal comes from the last odometry pose: with the only chunk damaged there is none,
+    and the error names the chunk."""
+    good = write_ros2_bag(tmp_path / "good", simple_bag_messages(typestore(), 40), storage="mcap")
+    garble_mcap_chunk(good, tmp_path / "bad", fraction=0.5)
+    with pytest.raises(MaplessRuntimeError) as info:
+        replay_bag(tmp_path / "bad", GoalSeekingStub(), tmp_path / "out", FAST)
+    message = str(info.value)
+    assert "has no readable message" in message and str(tmp_path / "bad") in message
+    assert "MCAP chunk 0 at byte 43 of good.mcap" in message and "is damaged: CRC32" in message

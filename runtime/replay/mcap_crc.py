@@ -249,6 +249,13 @@ def _with_messages(chunk: BadChunk, n: int) -> BadChunk:
     return dataclasses.replace(chunk, messages=n)
 
 
+def damaged_chunks_note(paths: list[Path], t0_ns: int) -> str:
+    """``"; MCAP chunk ... is damaged: ..."`` for every chunk of the bags ``paths`` whose CRC
+    does not match, or "" (to explain an error that a damaged chunk may have caused)."""
+    bad = [c for mcap in mcap_files(paths) for c in verify_mcap_chunks(mcap)]
+    return "".join(f"; {c.describe(t0_ns)}" for c in bad)
+
+
 def mcap_files(paths: list[Path]) -> list[Path]:
     """The MCAP files of bags ``paths`` (a ROS 2 bag folder's ``*.mcap``, or the file)."""
     out: list[Path] = []

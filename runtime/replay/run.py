@@ -37,6 +37,7 @@ from mapless.runtime.replay.bag import (
 )
 from mapless.runtime.replay.cdr import decode_odom_pose, odom_pose
 from mapless.runtime.replay.loop import ReplayLoop
+from mapless.runtime.replay.mcap_crc import damaged_chunks_note
 from mapless.runtime.replay.messages import ODOMETRY
 from mapless.runtime.replay.outdir import atomic_out_dir
 from mapless.runtime.replay.output_bag import OutputBag
@@ -332,6 +333,7 @@ class _BagReplay:
                 raise MaplessRuntimeError(
                     f"odometry topic {topics.odom.name!r} of bag {str(self.bag_path)!r} has no "
                     "readable message: the bag looks corrupt"
+                    + damaged_chunks_note([self.bag_path], int(reader.start_time))
                 )
             xy = (end[0], end[1])
             info = {"source": "end of recording (last odometry pose)", "frame": "odometry"}
