@@ -19,9 +19,12 @@ import numpy as np
 import pytest
 
 from mapless.bench import latency as bl
+from mapless.bench.latency_measure import _running_controller as running_controller
 from mapless.cli import main as cli_main
 from mapless.runtime.contract import Contract, check_scan_geometry, compute_sectors
 from mapless.runtime.controller import ControllerState
+from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.policy_loader import load_policy
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +50,7 @@ def test_full_pipeline_is_real_time(model: Path) -> None:
       in more than 1% of the steps), so it is then only reported, as a warning.
     - Every stage alone, p50 < 1 ms.
     """
-    policy = bl.load_policy(model, bl.Contract())
+    policy = load_policy(model, Contract())
     scans = bl.make_scans(360, count=32)
     attempts = []
     for _ in range(5):
@@ -85,7 +88,7 @@ def test_stats_us_percentiles_golden() -> None:
     assert s["p99"] == pytest.approx(990.01)
     assert s["p99_9"] == pytest.approx(999.001)
     assert s["max"] == 1000.0 and s["mean"] == pytest.approx(500.5)
-    with pytest.raises(bl.MaplessRuntimeError, match="no timing samples"):
+    with pytest.raises(MaplessRuntimeError, match="no timing samples"):
         bl.stats_us([])
 
 
@@ -105,23 +108,23 @@ def test_benchmark_scans_are_realistic_and_drive_the_policy(beams: int) -> None:
     assert 0.003 < np.mean(np.isposinf(r)) < 0.02
     assert 0.0005 < np.mean(np.isnan(r)) < 0.01
     assert bl.make_scans(beams, count=2, seed=3)[1].ranges.tobytes() == scans[1].ranges.tobytes()
-    with pytest.raises(bl.MaplessRuntimeError, match="at least 9 beams"):
+    with pytest.raises(MaplessRuntimeError, match="at least 9 beams"):
         bl.scan_geometry(4)
 
 
 def test_measure_pipeline_refuses_to_time_a_stop(model: Path) -> None:
     """If the controller stops (here: every scan all-NaN), the benchmark must not report it."""
-    policy = bl.load_policy(model, bl.Contract())
+    policy = load_policy(model, Contract())
     scan = bl.make_scans(360, count=1)[0]
     scan.ranges[:] = np.nan
-    assert bl._running_controller(policy).on_scan(scan, 0.2).state is ControllerState.FAULT
-    with pytest.raises(bl.MaplessRuntimeError, match="did not run the policy"):
+    assert running_controller(policy).on_scan(scan, 0.2).state is ControllerState.FAULT
+    with pytest.raises(MaplessRuntimeError, match="did not run the policy"):
         bl.measure_pipeline(policy, [scan], iterations=100, warmup=10)
 
 
 def test_paced_loop_accounting(model: Path) -> None:
     """Step count, deadline-miss definition and fields (not timed: any machine passes)."""
-    policy = bl.load_policy(model, bl.Contract())
+    policy = load_policy(model, Contract())
     out = bl.measure_paced(policy, bl.make_scans(360, count=4), rate_hz=100.0, duration_s=0.2)
     assert out["steps"] == 20 and out["period_ms"] == pytest.approx(10.0)
     assert 0 <= out["deadline_misses"] <= out["steps"]
