@@ -77,6 +77,7 @@ from mapless.bench.latency_report import (
     verdict,
     write_json,
 )
+from mapless.bench.machine import cpu_model
 from mapless.runtime.errors import MaplessRuntimeError
 
 logger = logging.getLogger(__name__)
@@ -178,19 +179,10 @@ def _available(module: str) -> bool:
 
 def machine_info() -> dict[str, Any]:
     """What the numbers were measured on."""
-    cpu_model = "unknown"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu_model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
     return {
         "nproc": os.cpu_count(),
         "cpus_allowed": sorted(os.sched_getaffinity(0)),
-        "cpu_model": cpu_model,
+        "cpu_model": cpu_model(),
         "platform": platform.platform(),
         "python": platform.python_version(),
         "numpy": np.__version__,

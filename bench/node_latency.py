@@ -26,7 +26,6 @@ import json
 import logging
 import math
 import os
-import platform
 import shutil
 import sys
 import time
@@ -38,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from mapless.bench.latency import make_scans, stats_us
+from mapless.bench.machine import cpu_model
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.ros.launch import NodeProcess, random_domain_id
 from mapless.runtime.stats import percentiles
@@ -200,16 +200,6 @@ class _Target:
 
     def on_command(self, msg: Any) -> None:
         self.arrivals.append(time.monotonic())
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _pinned(command: list[str], core: int | None) -> list[str]:
@@ -393,7 +383,7 @@ def bench_node(
         "beams": beams,
         "scans_per_block": scans_per_block,
         "blocks": blocks,
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
         "cores": os.cpu_count(),
         "pinned": cores is not None and shutil.which("taskset") is not None,
         "load_average_1min": {"start": load_start, "end": os.getloadavg()[0]},

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from mapless.bench.machine import cpu_model
 from mapless.runtime.assets import policy_onnx
 from mapless.runtime.data import SHARED_BAGS, find_shared_data
 from mapless.runtime.errors import MaplessRuntimeError
@@ -206,17 +207,6 @@ def _run(cmd: list[str]) -> tuple[float, str]:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["no output"]
         raise MaplessRuntimeError(f"{' '.join(cmd[:4])} ... failed: {tail[0]}")
     return wall, proc.stdout
-
-
-def cpu_model() -> str:
-    """The CPU's model name (Linux /proc/cpuinfo), else platform.processor()."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _loadavg() -> float | None:

@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from mapless.bench.machine import cpu_model
+
 log = logging.getLogger(__name__)
 
 
@@ -437,17 +439,6 @@ def compare_with_irsim(
             k: bool(ratios[k] >= t) for k, t in RATIO_TARGETS.items() if k in ratios
         }
     return out
-
-
-def cpu_model() -> str:
-    """The CPU model name (/proc/cpuinfo), or the platform's processor string."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def kernel_first_call() -> dict[str, Any]:

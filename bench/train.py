@@ -24,6 +24,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mapless.bench.machine import cpu_model
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="paper", help="scenario (default paper)")
@@ -130,16 +132,6 @@ def peer_comparison(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     }
 
 
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def _version(dist: str) -> str:
     from importlib.metadata import version
 
@@ -184,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
         "sim_workers": args.sim_workers,
         "machine": f"{platform.machine()}, {os.cpu_count()} cpus",
         "load_avg_at_start": os.getloadavg()[0],
-        "cpu_model": _cpu_model(),
+        "cpu_model": cpu_model(),
     }
     with tempfile.TemporaryDirectory() as tmp:
         config = _config(args, Path(tmp) / "sps", stop_at_target=False)
