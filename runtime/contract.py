@@ -15,7 +15,7 @@ import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol, cast
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -433,6 +433,65 @@ def _sectors_one(
     return Sectors(out, blind, fault)
 
 
+def padded_sector_index(layout: SectorLayout) -> npt.NDArray[np.intp] | None:
+    """The beam indices of each sector as one (9, K) matrix, K = the largest sector's beam
+    count; a shorter sector repeats its first beam (a minimum does not change when a value
+    is repeated). None when a sector has no beam (such a geometry is a fault anyway)."""
+    if not bool(layout.covered.all()):
+        return None
+    counts = np.diff(np.append(layout.starts, layout.order.size))
+    width = int(counts.max())
+    index = np.empty((N_SECTORS, width), dtype=np.intp)
+    for k, (start, count) in enumerate(zip(layout.starts.tolist(), counts.tolist(), strict=True)):
+        beams = layout.order[start : start + count]
+        index[k, :count] = beams
+        index[k, count:] = beams[0]
+    index.setflags(write=False)
+    return index
+
+
+class OneScanSectors:
+    """:func:`sectors_from_ranges` for one float32 scan of one geometry, as the controller's
+    per-scan step runs it: the beam -> sector index matrix is built once per geometry and
+    every intermediate array is preallocated, so one call allocates only its result.
+
+    The same numbers as :func:`sectors_from_ranges` (a minimum is exact, so not merely close):
+    a finite reading outside [lo, hi] becomes NaN, which ``np.fmin`` skips; ±inf are kept,
+    and raising each sector's minimum to min(lo, max_range) turns a -inf ("too close") into
+    that value while leaving valid readings (>= lo) alone; a sector whose minimum is still
+    NaN has no reading (blind), and ``np.fmin`` with max_range caps the rest and fills the
+    blind sectors with max_range. ``tests/test_contract_properties.py`` checks it against
+    the general path. Not thread-safe (shared scratch buffers): one per controller.
+    """
+
+    def __init__(
+        self, index: npt.NDArray[np.intp], lo: np.float32, hi: np.float32, max_r: np.float32
+    ) -> None:
+        self.index = index
+        self.lo, self.hi, self.max_r = lo, hi, max_r
+        self.too_close = lo if lo < max_r else max_r
+        self._bad = np.empty(index.shape, dtype=np.bool_)
+        self._tmp = np.empty(index.shape, dtype=np.bool_)
+
+    def __call__(self, r: npt.NDArray[np.float32]) -> Sectors:
+        # Each line is one numpy call of ~0.5-2 µs on a slow core; the choices (fancy
+        # indexing over take(out=), boolean setitem over copyto(where=), count_nonzero over
+        # all()) are the cheapest measured ones (docs/benchmarks.md, "The per-scan step").
+        bad, tmp = self._bad, self._tmp
+        g = r[self.index]  # (9, K): a fresh copy, cheaper than take(out=) into a buffer
+        np.less(g, self.lo, out=bad)  # NaN compares False: np.fmin skips it anyway
+        np.greater(g, self.hi, out=tmp)
+        np.logical_or(bad, tmp, out=bad)
+        np.isfinite(g, out=tmp)
+        np.logical_and(bad, tmp, out=bad)  # finite and out of range: not a reading
+        g[bad] = np.nan
+        out = np.fmin.reduce(g, 1)
+        np.maximum(out, self.too_close, out=out)  # -inf -> min(lo, max_r); NaN stays NaN
+        blind = np.isnan(out)
+        np.fmin(out, self.max_r, out=out)
+        return Sectors(out, blind, np.count_nonzero(blind) == N_SECTORS)
+
+
 def check_range_limits(range_min: float, range_max: float) -> None:
     """Refuse non-finite range limits: a scan with them cannot say which reading is valid.
 
@@ -745,21 +804,44 @@ def build_state(
     if len(sector_values) != N_SECTORS:
         shape = (1, len(sector_values))  # as build_states sees it
         raise MaplessRuntimeError(f"sectors must be (N, {N_SECTORS}), got shape {shape}")
+    return state_from_floats(sector_values, x, y, yaw, gx, gy, prev[0], prev[1], contract)
+
+
+def state_from_floats(
+    sector_values: list[float],
+    x: float,
+    y: float,
+    yaw: float,
+    gx: float,
+    gy: float,
+    prev_left: float,
+    prev_right: float,
+    contract: Contract,
+    distance: float | None = None,
+) -> FloatArray:
+    """:func:`build_state` from Python floats (9 sector distances, pose, goal, previous
+    action): the controller's per-scan call, which already holds them as floats.
+
+    Args:
+        distance: ``float(np.hypot(gx - x, gy - y))`` if the caller computed it already.
+    """
     dx = gx - x
     dy = gy - y
-    distance = float(np.hypot(dx, dy))
+    if distance is None:
+        distance = float(np.hypot(dx, dy))
     # wrap_angle(arctan2 − yaw): Python's float % has numpy's mod semantics (sign of divisor).
     bearing = (float(np.arctan2(dy, dx)) - yaw + math.pi) % (2.0 * math.pi) - math.pi
     max_range = contract.max_range_m
-    # np.clip(x, 0, 1) as a conditional expression (NaN stays NaN), much cheaper per call
-    values = [
-        0.0 if v < 0.0 else 1.0 if v > 1.0 else v for v in (r / max_range for r in sector_values)
-    ]
+    values = []
+    for r in sector_values:  # np.clip(r / max_range, 0, 1); NaN stays NaN
+        v = r / max_range
+        values.append(0.0 if v < 0.0 else 1.0 if v > 1.0 else v)
     d = distance / contract.goal_distance_scale_m
     values.append(0.0 if d < 0.0 else 1.0 if d > 1.0 else d)
     values.append(float(np.sin(bearing)))
     values.append(float(np.cos(bearing)))
-    values.extend(_sanitize_one(v) for v in prev)  # nan_to_num then clip to [-1, 1]
+    values.append(_sanitize_one(prev_left))  # nan_to_num then clip to [-1, 1]
+    values.append(_sanitize_one(prev_right))
     # Every entry is NaN or within [-1, 1], so the sum is finite exactly when all entries are.
     if not math.isfinite(math.fsum(values)):
         raise MaplessRuntimeError(
@@ -821,6 +903,9 @@ def _clip_one(value: float, limit: float) -> float:
     return -limit if value < -limit else limit if value > limit else value
 
 
+_new = object.__new__
+
+
 def command_from_pair(left: float, right: float, robot: RobotProfile) -> WheelCommands:
     """``actions_to_commands((left, right), robot)`` for two Python floats (bit-identical)."""
     return _command_one(_sanitize_one(left), _sanitize_one(right), robot)
@@ -843,14 +928,20 @@ def _command_one(left: float, right: float, robot: RobotProfile) -> WheelCommand
     half = 0.5 * w * separation
     wl = _clip_one(v - half, max_wheel)
     wr = _clip_one(v + half, max_wheel)
-    return WheelCommands(
-        action=np.array([wl / max_wheel, wr / max_wheel]),
-        wheel_mps=np.array([wl, wr]),
-        wheel_radps=np.array([wl / robot.wheel_radius_m, wr / robot.wheel_radius_m]),
+    radius = robot.wheel_radius_m
+    rows = np.array([[wl / max_wheel, wr / max_wheel], [wl, wr], [wl / radius, wr / radius]])
+    # One array and three row views instead of three arrays, and the frozen dataclass filled
+    # in one dict update: this runs every scan (docs/benchmarks.md, "The per-scan step").
+    command: WheelCommands = _new(WheelCommands)
+    command.__dict__.update(
+        action=rows[0],
+        wheel_mps=rows[1],
+        wheel_radps=rows[2],
         # numpy scalars, exactly what the array code gives for one action
-        linear_x=cast("npt.NDArray[np.float64]", np.float64(0.5 * (wl + wr))),
-        angular_z=cast("npt.NDArray[np.float64]", np.float64((wr - wl) / separation)),
+        linear_x=np.float64(0.5 * (wl + wr)),
+        angular_z=np.float64((wr - wl) / separation),
     )
+    return command
 
 
 def actions_to_commands(actions: npt.ArrayLike, robot: RobotProfile) -> WheelCommands:
@@ -932,6 +1023,7 @@ __all__ = [
     "STATE_LAYOUT",
     "Contract",
     "LaserScanLike",
+    "OneScanSectors",
     "Scan",
     "SectorLayout",
     "SectorSpec",
@@ -951,12 +1043,14 @@ __all__ = [
     "fingerprint_of",
     "finite_float",
     "goal_in_robot_frame",
+    "padded_sector_index",
     "reading_limits",
     "sanitize_actions",
     "scan_to_sectors",
     "sector_layout",
     "sectors_from_ranges",
     "sectors_one_scan",
+    "state_from_floats",
     "wheel_radps_to_actions",
     "wrap_angle",
     "zero_command",

@@ -15,11 +15,12 @@ not pay for lazy initialization.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -330,6 +331,9 @@ class OnnxPolicy:
         self._binding.bind_output(
             OUTPUT_NAME, "cpu", 0, np.float32, list(self._action1.shape), self._action1.ctypes.data
         )
+        self._obs_row = self._obs1[0]
+        self._action_row = self._action1[0]
+        self._run_bound = self._bound_runner()
         self._warm_up()
         logger.info(
             "loaded ONNX policy %s (contract %s, %d intra-op thread%s)",
@@ -351,6 +355,23 @@ class OnnxPolicy:
             return None
         value = parse_json_key(self.metadata, KEY_PARITY, str(self.path))
         return value if isinstance(value, dict) else None
+
+    def _bound_runner(self) -> Callable[[], None]:
+        """``session.run_with_iobinding(binding)`` as one call of onnxruntime's C++ binding.
+
+        The public wrapper re-checks on every call that the binding belongs to the session and
+        whether WebGPU graph capture is on (about 1 µs on a slow core, see docs/benchmarks.md,
+        "The per-scan step"); both are fixed here, so they are checked once. An onnxruntime
+        without the ``_sess``/``_iobinding`` attributes gets the public wrapper.
+        """
+        session, binding = self._session, self._binding
+        c_session = getattr(session, "_sess", None)
+        c_binding = getattr(binding, "_iobinding", None)
+        capture = getattr(c_session, "is_webgpu_graph_capture_enabled", None)
+        run = getattr(c_session, "run_with_iobinding", None)
+        if run is None or c_binding is None or (capture is not None and capture()):
+            return functools.partial(session.run_with_iobinding, binding)
+        return functools.partial(run, c_binding, None)
 
     def _warm_up(self) -> None:
         what = str(self.path)
@@ -391,19 +412,19 @@ class OnnxPolicy:
         x = state if isinstance(state, np.ndarray) else np.asarray(state)
         if x.shape == (self.obs_dim,):
             try:
-                np.copyto(self._obs1[0], x, casting="same_kind")
+                np.copyto(self._obs_row, x, casting="same_kind")
             except TypeError:
                 raise self._bad_input(f"got dtype {x.dtype}") from None
             try:
-                self._session.run_with_iobinding(self._binding)
+                self._run_bound()
             except Exception as exc:
                 raise MaplessRuntimeError(
                     f"{self.path}: inference failed: {_first_line(exc)}"
                 ) from None
             if out is None:
-                single: FloatArray = self._action1[0].copy()
+                single: FloatArray = self._action_row.copy()
                 return single
-            out[...] = self._action1[0]
+            out[...] = self._action_row
             return out
         if x.ndim == 2 and x.shape[1] == self.obs_dim:
             if x.dtype.kind not in "fiub":

@@ -14,28 +14,32 @@ the controller cannot drive safely it commands zero and says why in ``StepResult
 from __future__ import annotations
 
 import array
+import functools
 import logging
 import math
 import time
+from collections.abc import Callable
 from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
 
 from mapless.runtime.contract import (
+    OneScanSectors,
     Scan,
     SectorLayout,
     Sectors,
     SectorSpec,
     WheelCommands,
     actions_to_commands,
-    build_state,
     check_scan_geometry,
     command_from_pair,
     compute_sectors,
+    padded_sector_index,
     reading_limits,
     sector_layout,
     sectors_one_scan,
+    state_from_floats,
     zero_command,
 )
 from mapless.runtime.controller import batch
@@ -51,20 +55,19 @@ from mapless.runtime.controller.types import (
     Fault,
     Policy,
     StepResult,
+    new_step_result,
 )
 from mapless.runtime.errors import MaplessRuntimeError
 
 logger = logging.getLogger(__name__)
 
 #: What the per-scan path caches for one scan geometry: (angle_min, angle_increment,
-#: range_min, range_max, beams), the beam -> sector layout, the float32 reading limits
-#: (lo, hi, max_range) and the geometry check's error (None when it covers the frontal 180°).
+#: range_min, range_max, beams), the float32 ranges -> sectors reduction of that geometry
+#: (a :class:`OneScanSectors` with its index matrix and buffers) and the geometry check's
+#: error (None when it covers the frontal 180°).
 _FastGeometry = tuple[
     tuple[float, float, float, float, int],
-    SectorLayout,
-    np.float32,
-    np.float32,
-    np.float32,
+    Callable[[npt.NDArray[np.float32]], Sectors],
     str | None,
 ]
 
@@ -75,6 +78,16 @@ def _scan_frame(scan: Any) -> str | None:
     if frame is None:
         frame = getattr(scan, "frame_id", None)
     return str(frame) if frame is not None else None
+
+
+def _sectors_of(
+    r: npt.NDArray[np.float32],
+    layout: SectorLayout,
+    lo: np.float32,
+    hi: np.float32,
+    max_r: np.float32,
+) -> Sectors:
+    return sectors_one_scan(r, layout, lo, hi, max_r)
 
 
 def _n_beams(ranges: Any) -> int:
@@ -191,7 +204,7 @@ class Controller:
         if command is None:
             command = self._zero
             self.prev_action = np.zeros(2, dtype=np.float64)
-        result = StepResult(command, state, fault, detail, stamp_s, **extra)
+        result = new_step_result(command, state, fault, detail, stamp_s, **extra)
         self.last_result = result
         return result
 
@@ -233,8 +246,7 @@ class Controller:
             cached = self._prepare_fast(key)
             if cached is None:
                 return None
-        _, layout, lo, hi, max_r, geometry_error = cached
-        return sectors_one_scan(r, layout, lo, hi, max_r), geometry_error
+        return cached[1](r), cached[2]
 
     def _prepare_fast(self, key: tuple[float, float, float, float, int]) -> _FastGeometry | None:
         angle_min, increment, range_min, range_max, n_beams = key
@@ -246,7 +258,13 @@ class Controller:
             return None
         geometry_error = self._check_geometry(Scan(*numbers, ranges=()), n_beams)
         lo, hi, max_r = reading_limits(range_min, range_max, self.spec.max_range_m)
-        self._fast = (key, layout, lo, hi, max_r, geometry_error)
+        index = padded_sector_index(layout)
+        reduce: Callable[[npt.NDArray[np.float32]], Sectors]
+        if index is not None:
+            reduce = OneScanSectors(index, lo, hi, max_r)
+        else:  # a sector without beams: a geometry fault; the result still names the sectors
+            reduce = functools.partial(_sectors_of, layout=layout, lo=lo, hi=hi, max_r=max_r)
+        self._fast = (key, reduce, geometry_error)
         return self._fast
 
     def _check_geometry(self, scan: Any, n_beams: int) -> str | None:
@@ -340,7 +358,16 @@ class Controller:
                 extra["goal_distance_m"] = goal_distance
             return self._result(state, fault, detail, stamp_s, **extra)
         assert pose is not None and goal is not None
-        obs = build_state(sectors.distances, pose, goal, self.prev_action, self.contract)
+        prev_left, prev_right = self.prev_action.tolist()
+        obs = state_from_floats(
+            sectors.distances.tolist(),
+            *pose,
+            *goal,
+            prev_left,
+            prev_right,
+            self.contract,
+            distance=goal_distance,
+        )
         t0 = time.perf_counter()
         try:
             out = self.policy.act(obs)
@@ -376,18 +403,20 @@ class Controller:
             command = command_from_pair(pair[0], pair[1], self.robot)
         self.prev_action = command.action  # a fresh (2,) float64 array, never written to
         self._prev_command_s = stamp_s
-        return self._result(
+        result = new_step_result(
+            command,
             ControllerState.RUNNING,
             Fault.NONE,
             "",
             stamp_s,
-            command=command,
-            sectors=sectors,
-            obs=obs,
-            raw_action=raw,
-            goal_distance_m=goal_distance,
-            inference_s=inference_s,
+            sectors,
+            obs,
+            raw,
+            goal_distance,
+            inference_s,
         )
+        self.last_result = result
+        return result
 
     # ------------------------------------------------------------------ batches (replay)
 

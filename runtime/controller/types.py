@@ -135,6 +135,41 @@ class StepResult:
     inference_s: float = 0.0
 
 
+_new = object.__new__
+
+
+def new_step_result(
+    command: WheelCommands,
+    state: ControllerState,
+    fault: Fault,
+    detail: str,
+    stamp_s: float,
+    sectors: Sectors | None = None,
+    obs: npt.NDArray[np.float32] | None = None,
+    raw_action: npt.NDArray[np.float32] | None = None,
+    goal_distance_m: float = math.nan,
+    inference_s: float = 0.0,
+) -> StepResult:
+    """``StepResult(...)``, built the way the controller needs it every scan: in one dict
+    update instead of a frozen dataclass's ``object.__setattr__`` per field (2.8 vs 5.5 µs
+    on a slow core). The result is an ordinary, still frozen :class:`StepResult`;
+    ``tests/test_controller.py`` checks that both constructions agree field by field."""
+    result: StepResult = _new(StepResult)
+    result.__dict__.update(
+        command=command,
+        state=state,
+        fault=fault,
+        detail=detail,
+        stamp_s=stamp_s,
+        sectors=sectors,
+        obs=obs,
+        raw_action=raw_action,
+        goal_distance_m=goal_distance_m,
+        inference_s=inference_s,
+    )
+    return result
+
+
 def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
     """Yaw (rotation about z) of a unit quaternion, radians in (−π, π]."""
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
