@@ -489,7 +489,7 @@ class OneScanSectors:
         np.maximum(out, self.too_close, out=out)  # -inf -> min(lo, max_r); NaN stays NaN
         blind = np.isnan(out)
         np.fmin(out, self.max_r, out=out)
-        return Sectors(out, blind, np.count_nonzero(blind) == N_SECTORS)
+        return Sectors(out, blind, bool(np.count_nonzero(blind) == N_SECTORS))
 
 
 def check_range_limits(range_min: float, range_max: float) -> None:

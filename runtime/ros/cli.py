@@ -17,7 +17,13 @@ from rclpy.utilities import ok as rclpy_ok
 from rclpy.utilities import try_shutdown as rclpy_try_shutdown
 
 from mapless.runtime.errors import MaplessError, MaplessRuntimeError
-from mapless.runtime.ros.node import NODE_NAME, ManagedMaplessNode, MaplessCore, MaplessNode
+from mapless.runtime.ros.node import (
+    NODE_NAME,
+    ManagedMaplessNode,
+    MaplessCore,
+    MaplessNode,
+    freeze_startup_objects,
+)
 from mapless.runtime.ros.paramfiles import params_file
 from mapless.runtime.ros.params import EXECUTORS, SPECS
 
@@ -58,6 +64,7 @@ def spin(model_path: str | None, ros_args: Sequence[str] = (), managed: bool = F
         node = ManagedMaplessNode(model_path) if managed else MaplessNode(model_path)
         executor = make_executor(str(node.get_parameter("executor").value))
         executor.add_node(node)
+        freeze_startup_objects()
         try:
             while not received and rclpy_ok() and not node.finalized:
                 executor.spin_once(timeout_sec=0.05)

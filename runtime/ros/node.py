@@ -29,6 +29,7 @@ Status message (JSON object, one per published command):
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import time
@@ -135,6 +136,8 @@ class MaplessCore:
         self.wheel_pub: Any = None
         self.marker_pub: Any = None
         self.diag_pub: Any = None
+        self._diag_period = 1.0
+        self._diag_last = -math.inf
         self._last_error_log = -math.inf
         self._suppressed_errors = 0
         self.health = HealthMonitor(0.2)
@@ -243,10 +246,15 @@ class MaplessCore:
                 1.0 / float(p["watchdog_rate"]), self._guard("watchdog", self._on_watchdog)
             )
         )
+        # Diagnostics are published right after a scan's command once they are due, so their
+        # report never delays a command; the timer (4x faster) is the fallback that keeps them
+        # coming when no scans do, once they are half a period overdue.
+        self._diag_period = 1.0 / float(p["diagnostics_rate"])
+        self._diag_last = -math.inf
         self._add(
             self.create_timer(
-                1.0 / float(p["diagnostics_rate"]),
-                self._guard("diagnostics", self._publish_diagnostics),
+                0.25 * self._diag_period,
+                self._guard("diagnostics", self._on_diagnostics_timer),
             )
         )
         self.health.set_state("inactive", "", "configured")
@@ -411,6 +419,16 @@ class MaplessCore:
         self.health.callback.add(time.perf_counter() - t0)
         if self.marker_pub is not None:
             self._publish_markers(result)
+        if self._diagnostics_due(now, 1.0):
+            self._publish_diagnostics()
+
+    def _diagnostics_due(self, now: float, periods: float) -> bool:
+        since = now - self._diag_last
+        return since >= periods * self._diag_period or since < 0.0  # < 0: the clock went back
+
+    def _on_diagnostics_timer(self) -> None:
+        if self._diagnostics_due(self._now(), 1.5):
+            self._publish_diagnostics()
 
     def _frame_error(self, what: str, frame: str) -> str | None:
         expected = str(self._params["odom_frame"])
@@ -496,19 +514,23 @@ class MaplessCore:
 
     # ------------------------------------------------------------------ outputs
 
-    def _command_messages(self, command: WheelCommands) -> tuple[Any, Float64MultiArray]:
+    def _cmd_message(self, command: WheelCommands) -> Any:
         twist = Twist()
         twist.linear.x = float(command.linear_x)
         twist.angular.z = float(command.angular_z)
-        cmd: Any = twist
-        if self._params["cmd_vel_stamped"]:
-            cmd = TwistStamped()
-            cmd.header.stamp = self.get_clock().now().to_msg()
-            cmd.header.frame_id = str(self._params["base_frame"])
-            cmd.twist = twist
+        if not self._params["cmd_vel_stamped"]:
+            return twist
+        cmd = TwistStamped()
+        cmd.header.stamp = self.get_clock().now().to_msg()
+        cmd.header.frame_id = str(self._params["base_frame"])
+        cmd.twist = twist
+        return cmd
+
+    @staticmethod
+    def _wheel_message(command: WheelCommands) -> Float64MultiArray:
         wheels = Float64MultiArray()
-        wheels.data = [float(v) for v in command.wheel_radps]
-        return cmd, wheels
+        wheels.data = command.wheel_radps.tolist()
+        return wheels
 
     def _publish_zero(self, trigger: str, state: str, fault: str, detail: str) -> None:
         zero = StepResult(
@@ -529,10 +551,11 @@ class MaplessCore:
         detail: str | None = None,
         state: str | None = None,
     ) -> None:
-        cmd, wheels = self._command_messages(result.command)
-        self.cmd_pub.publish(cmd)
+        # The command first: everything after it (the wheel message, the status, markers,
+        # diagnostics) no longer delays it (docs/benchmarks.md, "ROS 2 node").
+        self.cmd_pub.publish(self._cmd_message(result.command))
         if self.wheel_pub is not None:
-            self.wheel_pub.publish(wheels)
+            self.wheel_pub.publish(self._wheel_message(result.command))
         latency = None if t0 is None else time.perf_counter() - t0
         if self._odom_error and result.fault in (Fault.NO_ODOM, Fault.ODOM_STALE):
             detail = f"{result.detail}; {self._odom_error}"
@@ -590,6 +613,7 @@ class MaplessCore:
     def _publish_diagnostics(self) -> None:
         if self.diag_pub is None:
             return
+        self._diag_last = self._now()
         name = f"{self.get_fully_qualified_name().lstrip('/')}: controller"
         self.diag_pub.publish(
             diagnostic_array(
@@ -628,6 +652,18 @@ class MaplessCore:
         self._log.info(f"published zero command before exiting ({reason})")
         if self.cmd_pub.get_subscription_count() > 0:
             self.cmd_pub.wait_for_all_acked(Duration(seconds=ack_timeout_s))
+
+
+def freeze_startup_objects() -> None:
+    """Collect once, then move every object alive now (rclpy, numpy, onnxruntime, the
+    policy, the node) into the garbage collector's permanent generation (``gc.freeze``).
+
+    A full collection then walks only what was allocated since, instead of the ~10^5
+    start-up objects; the per-scan objects are freed by reference counting anyway. Called
+    by ``mapless node`` when the node is built and again when a managed node is configured.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def _integrity(policy: Policy) -> str:
@@ -684,6 +720,7 @@ class ManagedMaplessNode(MaplessCore, LifecycleNode):  # type: ignore[misc]
             self._release()
             return TransitionCallbackReturn.FAILURE
         self._publish_diagnostics()
+        freeze_startup_objects()  # the policy and the interfaces exist only from here on
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -734,4 +771,5 @@ __all__ = [
     "ManagedMaplessNode",
     "MaplessCore",
     "MaplessNode",
+    "freeze_startup_objects",
 ]
