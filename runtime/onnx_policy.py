@@ -302,6 +302,12 @@ class OnnxPolicy:
             hash); a graph with the wrong inputs or outputs.
     """
 
+    #: ``act`` on an (N, 14) batch returns, row for row, bit for bit what ``act`` returns for
+    #: each row alone (onnxruntime's CPU kernels reduce each row in the same order whatever
+    #: the batch size): bag replay may then run many states in one call
+    #: (:mod:`mapless.runtime.controller.batch`, which also checks it once per policy).
+    rows_independent = True
+
     def __init__(
         self,
         path: str | os.PathLike[str],

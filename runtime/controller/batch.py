@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+import weakref
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -333,7 +334,14 @@ def on_scan_batch(
         )
         prev = ctrl.prev_action.copy()
         start, exact = 0, False
-        while True:
+        if _batchable(ctrl):
+            # Batched inference, settled row by row (see _settle_batched); whatever it leaves
+            # (a policy error, a non-finite action) goes through the exact one-by-one loop.
+            start, prev = _settle_batched(
+                ctrl, candidate, obs, raw_actions, inference, running, states, faults, details, prev
+            )
+            exact = True
+        while start < n:
             wrong = _run_policy_steps(
                 ctrl,
                 start,
@@ -464,3 +472,142 @@ def _run_policy_steps(
     predicted = np.array([used[k] for k in rows.tolist()], dtype=np.float32)
     bad = np.flatnonzero((exact32 != predicted).any(axis=1))
     return int(rows[bad[0]]) if bad.size else None
+
+
+#: Batched inference runs over windows of at most this many consecutive running steps.
+SETTLE_WINDOW = 128
+#: How many rows of the first batched run are checked against one-row ``act`` calls.
+_INDEPENDENCE_CHECKS = 4
+
+
+#: policy -> whether its batched results matched one-state calls (checked once per policy)
+_ROWS_CHECKED: weakref.WeakKeyDictionary[Any, bool] = weakref.WeakKeyDictionary()
+
+
+def _batchable(ctrl: Controller) -> bool:
+    """Whether ``ctrl``'s policy may run many states in one call: it says its rows are
+    independent (``rows_independent``, as :class:`~mapless.runtime.onnx_policy.OnnxPolicy`
+    does) and the first batched run agreed bit for bit with one-row calls (checked once per
+    controller in :func:`_settle_batched`)."""
+    policy = ctrl.policy
+    if not getattr(policy, "rows_independent", False):
+        return False
+    try:
+        return _ROWS_CHECKED.get(policy, True)
+    except TypeError:  # not weakly referenceable: no cache, no batches
+        return False
+
+
+def _bits(x: npt.NDArray[np.float32]) -> npt.NDArray[np.uint32]:
+    """float32 values as their bit patterns (so -0.0 differs from 0.0, as it would in the CSV)."""
+    return np.ascontiguousarray(x).view(np.uint32)
+
+
+def _rows_agree(ctrl: Controller, states: npt.NDArray[np.float32], out: Any) -> bool:
+    """Once per controller: do a few rows of a batched run equal one-row ``act`` calls, bit
+    for bit? (They do for onnxruntime's CPU kernels; a policy for which they did not would be
+    run one state at a time.)"""
+    policy = ctrl.policy
+    if policy in _ROWS_CHECKED:
+        return _ROWS_CHECKED[policy]
+    rows = np.unique(np.linspace(0, states.shape[0] - 1, _INDEPENDENCE_CHECKS).astype(int))
+    act = policy.act
+    agree = all(
+        np.array_equal(
+            _bits(np.asarray(act(states[i].copy()), dtype=np.float32).reshape(-1)),
+            _bits(np.asarray(out[i], dtype=np.float32)),
+        )
+        for i in rows.tolist()
+    )
+    _ROWS_CHECKED[policy] = agree
+    if not agree:
+        logger.warning(
+            "the policy's batched results differ from one-state calls: it runs one state at a time"
+        )
+    return agree
+
+
+def _settle_batched(
+    ctrl: Controller,
+    candidate: npt.NDArray[np.bool_],
+    obs: npt.NDArray[np.float32],
+    raw_actions: npt.NDArray[np.float32],
+    inference: npt.NDArray[np.float64],
+    running: npt.NDArray[np.bool_],
+    states: list[ControllerState],
+    faults: list[Fault],
+    details: list[str],
+    prev: npt.NDArray[np.float64],
+) -> tuple[int, npt.NDArray[np.float64]]:
+    """The policy steps of :meth:`on_scan_batch` with many states per policy call, giving
+    exactly what one call per step gives.
+
+    Each state holds the previous step's commanded action, so step k's input depends on
+    step k-1's output. Within a run of consecutive policy steps this iterates (Jacobi): every
+    row of a window is run with the commanded action the previous run gave its predecessor
+    as a guess. The first row's input is known exactly; a row's input is exact when its
+    predecessor's was and the guess equals, bit for bit, the commanded action that the
+    predecessor's output gives. Those rows are settled (their results are then exactly the
+    one-step results, since a batched run equals one-row runs row for row) and the window
+    moves on; the rest is run again with the new guesses. Every run settles at least its
+    first row, and in practice most of a window within a few runs.
+
+    Returns the first row not settled (``candidate.size`` when all are) and the commanded
+    action that precedes it; the caller finishes from there one step at a time (a policy
+    error, a non-finite action, a policy whose rows turned out not to be independent).
+    """
+    n = candidate.size
+    idx = np.flatnonzero(candidate)
+    if not idx.size:
+        return n, prev
+    act = ctrl.policy.act
+    robot = ctrl.robot
+    clock = time.perf_counter
+    cols = slice(STATE_DIM - ACTION_DIM, STATE_DIM)
+    breaks = np.flatnonzero(np.diff(idx) != 1) + 1
+    starts = idx[np.concatenate(([0], breaks))].tolist()
+    ends = (idx[np.concatenate((breaks - 1, [idx.size - 1]))] + 1).tolist()
+    guess = np.zeros((n, ACTION_DIM), dtype=np.float32)
+    zero = np.zeros(ACTION_DIM, dtype=np.float64)
+    p64 = prev if starts[0] == 0 else zero
+    for a, b in zip(starts, ends, strict=True):
+        if a > 0:
+            p64 = zero  # the step before a run of policy steps stopped: previous action 0
+        p32 = p64.astype(np.float32)
+        done = a
+        guess[a:b] = p32  # the first guess: the action held
+        while done < b:
+            end = min(done + SETTLE_WINDOW, b)
+            x = obs[done:end]
+            x[0, cols] = p32
+            x[1:, cols] = guess[done : end - 1]
+            t0 = clock()
+            try:
+                out = np.asarray(act(x), dtype=np.float32)
+            except Exception:  # the one-step loop names the failure and stops the robot
+                return done, p64
+            dt = clock() - t0
+            if out.shape != (end - done, ACTION_DIM) or not _rows_agree(ctrl, x, out):
+                return done, p64
+            finite: npt.NDArray[np.bool_] = np.isfinite(out).all(axis=1)
+            command = actions_to_commands(out.astype(np.float64), robot).action
+            command32 = command.astype(np.float32)
+            # row j + 1's input is exact when row j's was, row j's action is finite and
+            # the guess fed to row j + 1 is row j's commanded action
+            good = finite[:-1] & (_bits(command32[:-1]) == _bits(guess[done : end - 1])).all(axis=1)
+            wrong = np.flatnonzero(~good)
+            m = int(wrong[0]) + 1 if wrong.size else end - done  # rows with exact inputs
+            k = m if finite[m - 1] else m - 1  # ... and a finite action
+            if k:
+                rows = slice(done, done + k)
+                raw_actions[rows] = out[:k]
+                running[rows] = True
+                inference[rows] = dt / k
+                p32 = command32[k - 1]
+                p64 = command[k - 1].copy()
+            if k < m:  # a non-finite action: the one-step loop makes it a policy fault
+                return done + k, p64
+            guess[done:end] = command32
+            guess[end : min(end + SETTLE_WINDOW, b)] = command32[-1]
+            done += k
+    return n, p64
