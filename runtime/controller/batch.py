@@ -589,7 +589,7 @@ def _settle_batched(
             dt = clock() - t0
             if out.shape != (end - done, ACTION_DIM) or not _rows_agree(ctrl, x, out):
                 return done, p64
-            finite: npt.NDArray[np.bool_] = np.isfinite(out).all(axis=1)
+            finite = np.asarray(np.isfinite(out).all(axis=1), dtype=np.bool_)
             command = actions_to_commands(out.astype(np.float64), robot).action
             command32 = command.astype(np.float32)
             # row j + 1's input is exact when row j's was, row j's action is finite and
