@@ -30,6 +30,7 @@ from test_controller import (
 
 from mapless.runtime import Contract, Scan
 from mapless.runtime.assets import example_bag, policy_onnx
+from mapless.runtime.contract import actions_to_commands
 from mapless.runtime.controller import BatchResult, Controller, ControllerConfig, Fault
 from mapless.runtime.controller import batch as batch_module
 from mapless.runtime.onnx_policy import OnnxPolicy
@@ -266,3 +267,23 @@ def test_replay_around_faults_and_gaps_is_byte_identical(
     steps = steps_without_timing(tmp_path / "batched" / "steps.csv")
     faults = {line.rsplit(",", 1)[1] for line in steps[1:]}
     assert {"", "odometry_stale", "no_valid_frontal_beam"} <= faults
+
+
+@pytest.mark.parametrize("limits", [None, (0.1, 1.0), (0.05, 0.3)])
+def test_commanded_actions_equal_actions_to_commands_bit_for_bit(
+    limits: tuple[float, float] | None,
+) -> None:
+    robot = Contract().robot
+    if limits is not None:
+        robot = dataclasses.replace(robot, max_linear_mps=limits[0], max_angular_radps=limits[1])
+    rng = np.random.default_rng(7)
+    raw = np.concatenate(
+        [
+            rng.uniform(-1.5, 1.5, (5000, 2)),
+            rng.normal(0.0, 1e-3, (500, 2)),
+            [[1.0, -1.0], [-0.0, 0.0], [np.inf, -np.inf], [1e-30, -1e-30]],
+        ]
+    ).astype(np.float32)
+    got = batch_module.commanded_actions(raw, robot)
+    want = actions_to_commands(raw.astype(np.float64), robot).action
+    assert np.array_equal(got.view(np.uint64), want.view(np.uint64))

@@ -34,6 +34,7 @@ from mapless.runtime.contract import (
 from mapless.runtime.controller.ladder import RUN, fault_ladder, result_stamp
 from mapless.runtime.controller.types import ControllerState, Fault, StepResult
 from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.profiles import RobotProfile
 
 if TYPE_CHECKING:
     from mapless.runtime.controller.core import Controller
@@ -498,6 +499,26 @@ def _batchable(ctrl: Controller) -> bool:
         return False
 
 
+def commanded_actions(raw: npt.NDArray[np.float32], robot: RobotProfile) -> npt.NDArray[np.float64]:
+    """``actions_to_commands(raw, robot).action`` for an (N, 2) float32 array of finite
+    actions, bit for bit (the same float64 operations in the same order; NaN rows give NaN
+    here), in a third of the numpy calls: :func:`_settle_batched` needs it once per policy
+    call. ``tests/test_replay_batched.py`` holds it to ``actions_to_commands``."""
+    top = robot.max_wheel_speed_mps
+    wheels: npt.NDArray[np.float64] = np.clip(raw.astype(np.float64), -1.0, 1.0) * top
+    left, right = wheels[:, 0], wheels[:, 1]
+    v = np.clip(0.5 * (left + right), -robot.max_linear_mps, robot.max_linear_mps)
+    half = 0.5 * np.clip(
+        (right - left) / robot.wheel_separation_m, -robot.max_angular_radps, robot.max_angular_radps
+    )
+    half *= robot.wheel_separation_m
+    action = np.empty_like(wheels)
+    np.clip(v - half, -top, top, out=action[:, 0])
+    np.clip(v + half, -top, top, out=action[:, 1])
+    action /= top
+    return action
+
+
 def _bits(x: npt.NDArray[np.float32]) -> npt.NDArray[np.uint32]:
     """float32 values as their bit patterns (so -0.0 differs from 0.0, as it would in the CSV)."""
     return np.ascontiguousarray(x).view(np.uint32)
@@ -590,7 +611,7 @@ def _settle_batched(
             if out.shape != (end - done, ACTION_DIM) or not _rows_agree(ctrl, x, out):
                 return done, p64
             finite = np.asarray(np.isfinite(out).all(axis=1), dtype=np.bool_)
-            command = actions_to_commands(out.astype(np.float64), robot).action
+            command = commanded_actions(out, robot)
             command32 = command.astype(np.float32)
             # row j + 1's input is exact when row j's was, row j's action is finite and
             # the guess fed to row j + 1 is row j's commanded action
