@@ -53,6 +53,21 @@ def typestore() -> Any:
     return typesys.get_typestore(typesys.Stores.ROS2_HUMBLE)
 
 
+class _DefaultTypes:
+    """AnyReader's ``default_typestore``: ROS 2 Humble's types, built on first use.
+
+    AnyReader reads only its ``fielddefs``, and only for a bag without any type definitions
+    (ROS 1 bags, MCAP and recent sqlite3 bags carry their own), so most replays never pay
+    for building the full store (it imports every ROS 2 distribution's type module)."""
+
+    def __bool__(self) -> bool:
+        return True
+
+    @property
+    def fielddefs(self) -> Any:
+        return typestore().fielddefs
+
+
 @dataclass(frozen=True)
 class TopicInfo:
     """One topic of a bag: name, message type, message count."""
@@ -197,7 +212,7 @@ def open_bag(path: str | os.PathLike[str]) -> Iterator[Any]:
     bag = resolve_bag_path(path)
     errors = reader_errors()
     try:
-        reader = highlevel.AnyReader([bag], default_typestore=typestore())
+        reader = highlevel.AnyReader([bag], default_typestore=_DefaultTypes())
         reader.open()
     except MaplessRuntimeError:
         raise
