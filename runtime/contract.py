@@ -339,17 +339,14 @@ def sectors_from_ranges(
     lo, hi, max_r = reading_limits(range_min, range_max, max_range_m)
     if single and layout.order.size:
         return _sectors_one(r, layout, lo, hi, max_r)
-    with np.errstate(invalid="ignore"):
-        finite_valid = (r2 >= lo) & (r2 <= hi) & np.isfinite(r2)
-        dist = np.where(finite_valid, np.minimum(r2, max_r), np.float32(np.inf))
-        dist = np.where(np.isposinf(r2), max_r, dist)
-        dist = np.where(np.isneginf(r2), np.minimum(lo, max_r), dist)
     n = r2.shape[0]
-    out = np.full((n, N_SECTORS), np.inf, dtype=np.float32)
-    if layout.order.size:
-        grouped = dist[:, layout.order]
-        out[:, layout.covered] = np.minimum.reduceat(grouped, layout.starts, axis=1)
-    blind = ~np.isfinite(out)
+    if layout.starts.size == N_SECTORS:
+        out = np.ascontiguousarray(_covered_minima(r2, layout, lo, hi, max_r))
+    else:
+        out = np.full((n, N_SECTORS), np.inf, dtype=np.float32)
+        if layout.order.size:
+            out[:, layout.covered] = _covered_minima(r2, layout, lo, hi, max_r)
+    blind = out == _INF32  # sector distances are never NaN or -inf
     out[blind] = max_r
     fault: npt.NDArray[np.bool_] = np.asarray(blind.all(axis=1), dtype=np.bool_)
     if single:
@@ -358,6 +355,69 @@ def sectors_from_ranges(
 
 
 _INF32 = np.float32(np.inf)
+
+#: Per sector layout (by identity; the layouts are cached): its in-field beams as a
+#: (covered sectors, widest sector) index matrix, see :func:`_sector_matrix`.
+_SECTOR_MATRICES: dict[int, tuple[SectorLayout, npt.NDArray[np.int64]]] = {}
+
+
+def _sector_matrix(layout: SectorLayout) -> npt.NDArray[np.int64]:
+    """The in-field beams as one row per covered sector, short rows padded with their own
+    first beam (a repeated beam leaves a minimum unchanged): one gather and one ``min`` over
+    the last axis reduce N scans, far faster than ``minimum.reduceat`` along rows."""
+    hit = _SECTOR_MATRICES.get(id(layout))
+    if hit is not None and hit[0] is layout:
+        return hit[1]
+    ends = np.append(layout.starts[1:], layout.order.size)
+    widest = int((ends - layout.starts).max())
+    matrix = np.empty((layout.starts.size, widest), dtype=np.int64)
+    for k, (a, b) in enumerate(zip(layout.starts.tolist(), ends.tolist(), strict=True)):
+        matrix[k, : b - a] = layout.order[a:b]
+        matrix[k, b - a :] = layout.order[a]
+    matrix.setflags(write=False)
+    if len(_SECTOR_MATRICES) >= 256:
+        _SECTOR_MATRICES.clear()
+    _SECTOR_MATRICES[id(layout)] = (layout, matrix)
+    return matrix
+
+
+def _covered_minima(
+    r2: npt.NDArray[np.float32],
+    layout: SectorLayout,
+    lo: np.float32,
+    hi: np.float32,
+    max_r: np.float32,
+) -> npt.NDArray[np.float32]:
+    """(N, covered sectors) sector distances of N scans, +inf where a sector has no reading.
+
+    Per beam: a valid reading (lo <= r <= hi) reads min(r, max_r), +inf ("no return") reads
+    max_r, -inf ("too close") min(lo, max_r), anything else (NaN, out of limits) is no
+    reading. Rows whose in-field readings are all valid or +inf (what a simulator produces)
+    take the shortcut min(min over the sector, max_r); the other rows get the rules above.
+    """
+    matrix = _sector_matrix(layout)
+    n, k = r2.shape[0], matrix.shape[0]
+    # (sector, beam in sector, scan): the reductions run along contiguous rows of N scans
+    g = r2.T[matrix.reshape(-1)].reshape(k, matrix.shape[1], n)
+    mins = g.min(axis=1)  # NaN wherever a sector holds a NaN
+    with np.errstate(invalid="ignore"):
+        # lo <= every reading (no NaN, no -inf) and none finite above hi
+        fine = mins.min(axis=0) >= lo
+        above = g > hi
+        above &= g != _INF32
+        fine &= ~above.any(axis=(0, 1))
+    out: npt.NDArray[np.float32] = np.minimum(mins, max_r).T
+    if fine.all():
+        return out
+    rows = np.flatnonzero(~fine)
+    x = g[:, :, rows]
+    with np.errstate(invalid="ignore"):
+        valid = (x >= lo) & (x <= hi) & np.isfinite(x)
+        dist = np.where(valid, np.minimum(x, max_r), _INF32)
+        dist = np.where(np.isposinf(x), max_r, dist)
+        dist = np.where(np.isneginf(x), np.minimum(lo, max_r), dist)
+    out[rows] = dist.min(axis=1).T
+    return out
 
 
 def reading_limits(

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -133,6 +134,10 @@ class WorldGeometry:
         #: radius, for the compiled collision pre-check
         self.footprints = np.zeros((n, 0, 2))
         self.footprint_radius = np.zeros(n)
+        #: one pymunk space of static shapes per layout (by identity), shared by every env
+        #: on that layout while it has no moving obstacles and is not cropped (see
+        #: :meth:`fill_space`)
+        self.shared_spaces: dict[int, tuple[Layout, pymunk.Space]] = {}
 
     # ------------------------------------------------------------------ building
 
@@ -146,25 +151,29 @@ class WorldGeometry:
         previous: World | None = None,
     ) -> World:
         """A new episode's world around ``start`` (reusing what ``previous`` allows)."""
-        space = pymunk.Space()
-        if previous is not None and previous.robot == robot:
+        space = self.shared_space(layout) if self.shares(layout) else pymunk.Space()
+        if previous is not None and (previous.robot is robot or previous.robot == robot):
             body, shape = previous.body, previous.shape  # never added to a space: reusable
+            radius, footprint = previous.radius, previous.footprint
         else:
             body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
             if robot.footprint:
                 shape = pymunk.Poly(body, [(float(x), float(y)) for x, y in robot.footprint])
             else:
                 shape = pymunk.Circle(body, robot.footprint_radius_m)
+            radius = circumscribed_radius(robot)
+            footprint = np.asarray(robot.footprint, dtype=np.float64).reshape(-1, 2)
+            footprint.setflags(write=False)
         world = World(
             layout=layout,
             sampler=sampler,
             robot=robot,
-            radius=circumscribed_radius(robot),
+            radius=radius,
             space=space,
             body=body,
             shape=shape,
             scale=scale,
-            footprint=np.asarray(robot.footprint, dtype=np.float64).reshape(-1, 2),
+            footprint=footprint,
         )
         self.fill_space(world, start[:2], previous, space)
         return world
@@ -178,14 +187,16 @@ class WorldGeometry:
     ) -> None:
         """(Re)build the world's pymunk space and local edge set around ``center``.
 
-        Every episode (and every re-crop) gets a new ``pymunk.Space`` (``space``, if given,
-        must be a fresh one). The static shapes of the env's previous episode are moved into
-        it when the layout is the same and uncropped (building shapes is the expensive part,
-        not the space).
+        Worlds without moving obstacles on an uncropped layout share one space of the
+        layout's static shapes (:attr:`shared_spaces`): the simulator only asks it
+        ``shape_query`` of a footprint that is not in the space, which reads the shapes and
+        changes nothing, so every env sees what a space of its own would give. Otherwise
+        every episode (and every re-crop) gets a new ``pymunk.Space`` (``space``, if given,
+        must be a fresh one), and the static shapes of the env's previous episode are moved
+        into it when the layout is the same and uncropped (building shapes is the expensive
+        part, not the space).
         """
         layout = world.layout
-        if space is None:
-            space = pymunk.Space()  # fresh: Chipmunk keeps hidden contact caches
         edges = layout.edges
         cropped = edges.shape[0] > CROP_EDGE_COUNT
         if cropped:
@@ -193,6 +204,13 @@ class WorldGeometry:
         world.edges = edges
         world.collision_edges = edges if layout.edges_are_collision else layout.polygon_edges()
         world.anchor = np.array(center, dtype=np.float64)
+        if self.shares(layout):
+            world.space = self.shared_space(layout)
+            world.static_body, world.static_shapes = None, []
+            world.moving_bodies = []
+            return
+        if space is None:
+            space = pymunk.Space()  # fresh: Chipmunk keeps hidden contact caches
         if (
             previous is not None
             and previous.layout is layout
@@ -203,18 +221,7 @@ class WorldGeometry:
             previous.space.remove(static, *shapes)
             previous.static_body = None
         else:
-            static = pymunk.Body(body_type=pymunk.Body.STATIC)
-            shapes = []
-            if layout.edges_are_collision:
-                shapes += [pymunk.Segment(static, (e[0], e[1]), (e[2], e[3]), 0.0) for e in edges]
-            else:
-                shapes += [
-                    pymunk.Poly(static, [tuple(p) for p in poly]) for poly in layout.polygons
-                ]
-            shapes += [
-                pymunk.Circle(static, float(c[2]), (float(c[0]), float(c[1])))
-                for c in layout.circles
-            ]
+            static, *shapes = self.static_shapes(layout, edges)
         space.add(static, *shapes)
         world.static_body = static
         world.static_shapes = shapes
@@ -225,6 +232,39 @@ class WorldGeometry:
             bodies.append(mb)
         world.space = space
         world.moving_bodies = bodies
+
+    #: At most this many shared spaces are kept (procedural layouts change per episode).
+    MAX_SHARED_SPACES = 64
+
+    def shares(self, layout: Layout) -> bool:
+        """Whether worlds on ``layout`` use the shared space (see :meth:`fill_space`)."""
+        return self.n_moving == 0 and layout.edges.shape[0] <= CROP_EDGE_COUNT
+
+    def shared_space(self, layout: Layout) -> pymunk.Space:
+        """The space of ``layout``'s static shapes that its worlds share (built once)."""
+        shared = self.shared_spaces.get(id(layout))
+        if shared is None or shared[0] is not layout:
+            shared = (layout, pymunk.Space())
+            shared[1].add(*self.static_shapes(layout, layout.edges))
+            self.shared_spaces[id(layout)] = shared
+            while len(self.shared_spaces) > self.MAX_SHARED_SPACES:
+                self.shared_spaces.pop(next(iter(self.shared_spaces)))
+        return shared[1]
+
+    @staticmethod
+    def static_shapes(layout: Layout, edges: F64) -> list[Any]:
+        """A static body followed by its shapes: ``edges`` as segments (maps) or the
+        layout's polygons, and its circles."""
+        static = pymunk.Body(body_type=pymunk.Body.STATIC)
+        shapes: list[pymunk.Shape] = []
+        if layout.edges_are_collision:
+            shapes += [pymunk.Segment(static, (e[0], e[1]), (e[2], e[3]), 0.0) for e in edges]
+        else:
+            shapes += [pymunk.Poly(static, [tuple(p) for p in poly]) for poly in layout.polygons]
+        shapes += [
+            pymunk.Circle(static, float(c[2]), (float(c[0]), float(c[1]))) for c in layout.circles
+        ]
+        return [static, *shapes]
 
     def place(self, i: int, world: World) -> None:
         """Make ``world`` env i's and write its geometry into the padded arrays."""
