@@ -17,11 +17,12 @@ import numpy as np
 import numpy.typing as npt
 
 from mapless.sim.errors import SimError
-from mapless.sim.kernels import use_numba, wavefront_kernel
+from mapless.sim.kernels import _dispatcher, use_numba, wavefront_kernel
 from mapless.sim.layout import Layout
 
 F64 = npt.NDArray[np.float64]
 Bool = npt.NDArray[np.bool_]
+I64 = npt.NDArray[np.int64]
 
 SQRT2 = math.sqrt(2.0)
 
@@ -53,8 +54,75 @@ class GoalSpec:
             raise SimError(f"max_path_ratio must be >= 1, got {self.max_path_ratio}")
 
 
+def _lines_clear(clear: Bool, ox: float, oy: float, res: float, a: F64, b: F64, out: Bool) -> None:
+    """Compiled :func:`line_of_sight_many` (numba): out[k] says whether every sample point of
+    a[k]→b[k] lies in a clear cell. The same arithmetic in the same order as the numpy
+    version (one sample count for all segments from the longest, ``linspace`` points
+    i·(1/(n − 1)) with the last exactly 1, a·(1 − u) + b·u, ``floor`` of the cell
+    coordinates), so the same answers; tests/test_sim_sampling_speed.py compares them."""
+    longest = 0.0
+    for j in range(a.shape[0]):
+        longest = max(longest, math.hypot(b[j, 0] - a[j, 0], b[j, 1] - a[j, 1]))
+    n = max(2, math.ceil(longest / (res * 0.5)) + 1)
+    step = 1.0 / (n - 1)
+    h, w = clear.shape
+    for j in range(a.shape[0]):
+        ok = True
+        for i in range(n):
+            u = 1.0 if i == n - 1 else i * step
+            col = math.floor((a[j, 0] * (1 - u) + b[j, 0] * u - ox) / res)
+            row = math.floor((a[j, 1] * (1 - u) + b[j, 1] * u - oy) / res)
+            if row < 0 or col < 0 or row >= h or col >= w or not clear[row, col]:
+                ok = False
+                break
+        out[j] = ok
+
+
+def _waypoints(
+    centers: F64, sx: float, sy: float, gx: float, gy: float, budget: float, index: I64
+) -> int:
+    """Compiled selection of :meth:`StartGoalSampler.waypoints` (numba): writes the chosen
+    rows of ``centers`` into ``index`` and returns how many (the same sums of two
+    ``hypot`` as the numpy version decide, so the same rows). ``hypot`` is slow; the
+    square roots, within 1e-15 of it relative, decide every centre more than 1e-9 (relative)
+    away from the budget and leave only the others to ``hypot``."""
+    m = 0
+    sure_in = budget * (1.0 - 1e-9)
+    sure_out = budget * (1.0 + 1e-9)
+    for j in range(centers.shape[0]):
+        ax = centers[j, 0] - sx
+        ay = centers[j, 1] - sy
+        bx = centers[j, 0] - gx
+        by = centers[j, 1] - gy
+        rough = math.sqrt(ax * ax + ay * ay) + math.sqrt(bx * bx + by * by)
+        if rough > sure_out:
+            continue
+        if rough > sure_in and math.hypot(ax, ay) + math.hypot(bx, by) > budget:
+            continue
+        index[m] = j
+        m += 1
+    stride = max(1, m // 32)
+    count = 0
+    for k in range(0, m, stride):
+        index[count] = index[k]
+        count += 1
+    return count
+
+
+def _lines_clear_compiled(clear: Bool, layout: Layout, a: F64, b: F64) -> Bool:
+    out = np.empty(a.shape[0], dtype=np.bool_)
+    ox, oy = layout.grid_origin
+    _dispatcher(_lines_clear)(clear, float(ox), float(oy), float(layout.grid_res), a, b, out)
+    return out
+
+
 def line_of_sight(clear: Bool, layout: Layout, a: F64, b: F64) -> bool:
     """True if every point of segment a→b lies in a clear cell (sampled at res/2)."""
+    if use_numba():
+        pair = np.empty((2, 1, 2))
+        pair[0, 0] = a
+        pair[1, 0] = b
+        return bool(_lines_clear_compiled(clear, layout, pair[0], pair[1])[0])
     length = float(np.hypot(*(b - a)))
     n = max(2, math.ceil(length / (layout.grid_res * 0.5)) + 1)
     u = np.linspace(0.0, 1.0, n)[:, None]
@@ -68,6 +136,10 @@ def line_of_sight(clear: Bool, layout: Layout, a: F64, b: F64) -> bool:
 
 def line_of_sight_many(clear: Bool, layout: Layout, a: F64, b: F64) -> Bool:
     """Vectorized :func:`line_of_sight` for segments a[k]→b[k], (K, 2) each."""
+    if use_numba():
+        return _lines_clear_compiled(
+            clear, layout, np.ascontiguousarray(a, np.float64), np.ascontiguousarray(b, np.float64)
+        )
     length = np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1])
     n = max(2, math.ceil(float(length.max(initial=0.0)) / (layout.grid_res * 0.5)) + 1)
     u = np.linspace(0.0, 1.0, n)[None, :, None]
@@ -209,13 +281,8 @@ class StartGoalSampler:
                 if self._field((sr, sc))[gr, gc] * res + off_s + off_g <= budget:
                     return True
         # fast sufficient test: one intermediate waypoint with both legs in line of sight
-        via = self.centers[
-            np.hypot(self.centers[:, 0] - start[0], self.centers[:, 1] - start[1])
-            + np.hypot(self.centers[:, 0] - goal[0], self.centers[:, 1] - goal[1])
-            <= budget
-        ]
+        via = self.waypoints(start, goal, budget)
         if via.shape[0]:
-            via = via[:: max(1, via.shape[0] // 32)]
             first = line_of_sight_many(
                 self.clear, self.layout, np.repeat(start[None], via.shape[0], 0), via
             )
@@ -253,6 +320,23 @@ class StartGoalSampler:
         # cell-to-cell lengths; one cell of slack for the offsets of start/goal in their cells
         geo = wavefront(window, (sr, sc), budget / res + 1.0, target=(gr, gc))
         return bool(geo[gr, gc] * res <= budget + res)
+
+    def waypoints(self, start: F64, goal: F64, budget: float) -> F64:
+        """Every ``len // 32``-th clear cell centre whose path start → centre → goal is no
+        longer than ``budget`` (in the order of :attr:`centers`)."""
+        if use_numba():
+            index = np.empty(self.centers.shape[0], dtype=np.int64)
+            count = _dispatcher(_waypoints)(
+                self.centers, float(start[0]), float(start[1]), float(goal[0]),
+                float(goal[1]), float(budget), index,
+            )  # fmt: skip
+            return np.asarray(self.centers[index[:count]], dtype=np.float64)
+        via = self.centers[
+            np.hypot(self.centers[:, 0] - start[0], self.centers[:, 1] - start[1])
+            + np.hypot(self.centers[:, 0] - goal[0], self.centers[:, 1] - goal[1])
+            <= budget
+        ]
+        return via[:: max(1, via.shape[0] // 32)]
 
     def sample(
         self,
