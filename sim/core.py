@@ -103,6 +103,8 @@ _EPISODE_OPTIONS = (
     "actuation_latency_max_steps",
     "profile_scale_max",
 )
+#: the draws when no per-episode option is on
+_NO_EPISODE_DRAWS = dict.fromkeys(_EPISODE_OPTIONS, 0.0)
 
 
 class BatchSim:
@@ -192,6 +194,7 @@ class BatchSim:
         self._all_envs.setflags(write=False)
         #: outcome flags of a step in one compiled kernel (numba present)
         self._compiled_flags = use_numba()
+        self._episode_randomized = any(getattr(r, name) for name in _EPISODE_OPTIONS)
 
     # ------------------------------------------------------------------ the parts' state
     # (read access under the names BatchSim had before it was split)
@@ -299,11 +302,11 @@ class BatchSim:
         sampler = self._sampler(layout)
         # per-episode randomization: one draw per option, always all of them, so turning
         # one option on never changes another's value
-        if any(getattr(r, name) for name in _EPISODE_OPTIONS):
+        if self._episode_randomized:
             draws = np.random.default_rng(int(seeds[_S_EPISODE])).random(len(_EPISODE_OPTIONS))
+            ep = dict(zip(_EPISODE_OPTIONS, draws.tolist(), strict=True))
         else:
-            draws = np.zeros(len(_EPISODE_OPTIONS))
-        ep = {name: float(v) for name, v in zip(_EPISODE_OPTIONS, draws, strict=True)}
+            ep = _NO_EPISODE_DRAWS
         scale = 1.0 + r.profile_scale_max * (2.0 * ep["profile_scale_max"] - 1.0)
         true_robot = self.robot.scaled(scale) if r.profile_scale_max > 0 else self.robot
         start = c.start

@@ -336,7 +336,7 @@ class StartGoalSampler:
             + np.hypot(self.centers[:, 0] - goal[0], self.centers[:, 1] - goal[1])
             <= budget
         ]
-        return via[:: max(1, via.shape[0] // 32)]
+        return np.asarray(via[:: max(1, via.shape[0] // 32)], dtype=np.float64)
 
     def sample(
         self,

@@ -268,8 +268,15 @@ class WorldGeometry:
 
     def place(self, i: int, world: World) -> None:
         """Make ``world`` env i's and write its geometry into the padded arrays."""
+        previous = self.worlds[i]
         self.worlds[i] = world
-        self.set_geometry(i)
+        if (
+            previous is None
+            or previous.edges is not world.edges
+            or previous.collision_edges is not world.collision_edges
+            or previous.layout.circles is not world.layout.circles
+        ):  # (the same arrays as the previous episode's: its rows already hold them)
+            self.set_geometry(i)
         fp = world.footprint
         if fp.shape[0] != self.footprints.shape[1]:  # the first world (one profile per sim)
             self.footprints = np.zeros((self.n, fp.shape[0], 2))
