@@ -15,6 +15,7 @@ from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
+import pymunk
 
 from mapless.sim.kernels import (
     broad_phase_kernel,
@@ -24,6 +25,14 @@ from mapless.sim.kernels import (
 )
 from mapless.sim.motion import arc
 from mapless.sim.world import World
+
+try:  # pymunk's cffi binding of Chipmunk (see shape_overlaps)
+    from pymunk._chipmunk import ffi as _cp_ffi
+    from pymunk._chipmunk import lib as _CP_LIB
+
+    _CP_NULL = _cp_ffi.NULL
+except ImportError:  # pragma: no cover - another pymunk layout: the public query
+    _CP_LIB = _CP_NULL = None
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -36,6 +45,18 @@ BISECTION_ITERATIONS = 9
 #: is outside every obstacle: the simulator keeps it so (robots start clear and stop at the
 #: first contact pymunk reports). tests/test_sim_kernels.py checks it against pymunk.
 PRECHECK_GAP_M = 1e-3
+
+
+def shape_overlaps(space: pymunk.Space, shape: pymunk.Shape) -> bool:
+    """``bool(space.shape_query(shape))``: whether ``shape`` overlaps any shape of ``space``.
+
+    Asks Chipmunk's ``cpSpaceShapeQuery`` directly, without a callback: it returns whether
+    any pair had contacts (no sensors here) without building pymunk's per-contact Python
+    objects (8x faster per query). tests/test_sim_kernels.py compares it with
+    ``shape_query``."""
+    if _CP_LIB is None:
+        return bool(space.shape_query(shape))
+    return bool(_CP_LIB.cpSpaceShapeQuery(space._space, shape._shape, _CP_NULL, _CP_NULL))
 
 
 def _precheck(world: World, edges: F64, circs: F64, i: int) -> Callable[[F64], bool]:
@@ -239,7 +260,7 @@ class Collisions:
                 pos = mov_before[i] * (1 - tau) + mov_after[i] * tau
                 for mb, p in zip(w.moving_bodies, pos, strict=True):
                     mb.position = (float(p[0]), float(p[1]))
-            return bool(w.space.shape_query(w.shape))
+            return shape_overlaps(w.space, w.shape)
 
         if may_touch[0] and touches(poses[0][i], 0.0):
             return poses[0][i].copy(), odoms[0][i].copy()
