@@ -356,30 +356,6 @@ def sectors_from_ranges(
 
 _INF32 = np.float32(np.inf)
 
-#: Per sector layout (by identity; the layouts are cached): its in-field beams as a
-#: (covered sectors, widest sector) index matrix, see :func:`_sector_matrix`.
-_SECTOR_MATRICES: dict[int, tuple[SectorLayout, npt.NDArray[np.int64]]] = {}
-
-
-def _sector_matrix(layout: SectorLayout) -> npt.NDArray[np.int64]:
-    """The in-field beams as one row per covered sector, short rows padded with their own
-    first beam (a repeated beam leaves a minimum unchanged): one gather and one ``min`` over
-    the last axis reduce N scans, far faster than ``minimum.reduceat`` along rows."""
-    hit = _SECTOR_MATRICES.get(id(layout))
-    if hit is not None and hit[0] is layout:
-        return hit[1]
-    ends = np.append(layout.starts[1:], layout.order.size)
-    widest = int((ends - layout.starts).max())
-    matrix = np.empty((layout.starts.size, widest), dtype=np.int64)
-    for k, (a, b) in enumerate(zip(layout.starts.tolist(), ends.tolist(), strict=True)):
-        matrix[k, : b - a] = layout.order[a:b]
-        matrix[k, b - a :] = layout.order[a]
-    matrix.setflags(write=False)
-    if len(_SECTOR_MATRICES) >= 256:
-        _SECTOR_MATRICES.clear()
-    _SECTOR_MATRICES[id(layout)] = (layout, matrix)
-    return matrix
-
 
 def _covered_minima(
     r2: npt.NDArray[np.float32],
@@ -394,29 +370,34 @@ def _covered_minima(
     max_r, -inf ("too close") min(lo, max_r), anything else (NaN, out of limits) is no
     reading. Rows whose in-field readings are all valid or +inf (what a simulator produces)
     take the shortcut min(min over the sector, max_r); the other rows get the rules above.
+    The in-field beams are gathered as (beam, scan) rows, so that each sector's minimum is
+    one reduction over contiguous rows of N values (``minimum.reduceat`` along the rows of
+    (scan, beam) is several times slower).
     """
-    matrix = _sector_matrix(layout)
-    n, k = r2.shape[0], matrix.shape[0]
-    # (sector, beam in sector, scan): the reductions run along contiguous rows of N scans
-    g = r2.T[matrix.reshape(-1)].reshape(k, matrix.shape[1], n)
-    mins = g.min(axis=1)  # NaN wherever a sector holds a NaN
+    rt = r2.T[layout.order]  # (in-field beams grouped by sector, N)
+    starts = layout.starts.tolist()
+    bounds = list(zip(starts, [*starts[1:], rt.shape[0]], strict=True))
+    mins = np.empty((len(bounds), r2.shape[0]), dtype=np.float32)
+    for k, (a, b) in enumerate(bounds):
+        np.min(rt[a:b], axis=0, out=mins[k])  # NaN wherever a sector holds a NaN
     with np.errstate(invalid="ignore"):
-        # lo <= every reading (no NaN, no -inf) and none finite above hi
-        fine = mins.min(axis=0) >= lo
-        above = g > hi
-        above &= g != _INF32
-        fine &= ~above.any(axis=(0, 1))
+        fine = mins.min(axis=0) >= lo  # no NaN, no -inf, nothing below lo
+        above = rt > hi
+        if np.count_nonzero(above) != np.count_nonzero(rt == _INF32):
+            # some finite reading above hi (every +inf is above the finite hi)
+            above &= rt != _INF32
+            fine &= ~above.any(axis=0)
     out: npt.NDArray[np.float32] = np.minimum(mins, max_r).T
     if fine.all():
         return out
     rows = np.flatnonzero(~fine)
-    x = g[:, :, rows]
+    x = rt[:, rows]
     with np.errstate(invalid="ignore"):
         valid = (x >= lo) & (x <= hi) & np.isfinite(x)
         dist = np.where(valid, np.minimum(x, max_r), _INF32)
         dist = np.where(np.isposinf(x), max_r, dist)
         dist = np.where(np.isneginf(x), np.minimum(lo, max_r), dist)
-    out[rows] = dist.min(axis=1).T
+    out[rows] = np.stack([dist[a:b].min(axis=0) for a, b in bounds], axis=1)
     return out
 
 
