@@ -339,17 +339,14 @@ def sectors_from_ranges(
     lo, hi, max_r = reading_limits(range_min, range_max, max_range_m)
     if single and layout.order.size:
         return _sectors_one(r, layout, lo, hi, max_r)
-    with np.errstate(invalid="ignore"):
-        finite_valid = (r2 >= lo) & (r2 <= hi) & np.isfinite(r2)
-        dist = np.where(finite_valid, np.minimum(r2, max_r), np.float32(np.inf))
-        dist = np.where(np.isposinf(r2), max_r, dist)
-        dist = np.where(np.isneginf(r2), np.minimum(lo, max_r), dist)
     n = r2.shape[0]
-    out = np.full((n, N_SECTORS), np.inf, dtype=np.float32)
-    if layout.order.size:
-        grouped = dist[:, layout.order]
-        out[:, layout.covered] = np.minimum.reduceat(grouped, layout.starts, axis=1)
-    blind = ~np.isfinite(out)
+    if layout.starts.size == N_SECTORS:
+        out = np.ascontiguousarray(_covered_minima(r2, layout, lo, hi, max_r))
+    else:
+        out = np.full((n, N_SECTORS), np.inf, dtype=np.float32)
+        if layout.order.size:
+            out[:, layout.covered] = _covered_minima(r2, layout, lo, hi, max_r)
+    blind = out == _INF32  # sector distances are never NaN or -inf
     out[blind] = max_r
     fault: npt.NDArray[np.bool_] = np.asarray(blind.all(axis=1), dtype=np.bool_)
     if single:
@@ -358,6 +355,50 @@ def sectors_from_ranges(
 
 
 _INF32 = np.float32(np.inf)
+
+
+def _covered_minima(
+    r2: npt.NDArray[np.float32],
+    layout: SectorLayout,
+    lo: np.float32,
+    hi: np.float32,
+    max_r: np.float32,
+) -> npt.NDArray[np.float32]:
+    """(N, covered sectors) sector distances of N scans, +inf where a sector has no reading.
+
+    Per beam: a valid reading (lo <= r <= hi) reads min(r, max_r), +inf ("no return") reads
+    max_r, -inf ("too close") min(lo, max_r), anything else (NaN, out of limits) is no
+    reading. Rows whose in-field readings are all valid or +inf (what a simulator produces)
+    take the shortcut min(min over the sector, max_r); the other rows get the rules above.
+    The in-field beams are gathered as (beam, scan) rows, so that each sector's minimum is
+    one reduction over contiguous rows of N values (``minimum.reduceat`` along the rows of
+    (scan, beam) is several times slower).
+    """
+    rt = r2.T[layout.order]  # (in-field beams grouped by sector, N)
+    starts = layout.starts.tolist()
+    bounds = list(zip(starts, [*starts[1:], rt.shape[0]], strict=True))
+    mins = np.empty((len(bounds), r2.shape[0]), dtype=np.float32)
+    for k, (a, b) in enumerate(bounds):
+        np.min(rt[a:b], axis=0, out=mins[k])  # NaN wherever a sector holds a NaN
+    with np.errstate(invalid="ignore"):
+        fine = mins.min(axis=0) >= lo  # no NaN, no -inf, nothing below lo
+        above = rt > hi
+        if np.count_nonzero(above) != np.count_nonzero(rt == _INF32):
+            # some finite reading above hi (every +inf is above the finite hi)
+            above &= rt != _INF32
+            fine &= ~above.any(axis=0)
+    out: npt.NDArray[np.float32] = np.minimum(mins, max_r).T
+    if fine.all():
+        return out
+    rows = np.flatnonzero(~fine)
+    x = rt[:, rows]
+    with np.errstate(invalid="ignore"):
+        valid = (x >= lo) & (x <= hi) & np.isfinite(x)
+        dist = np.where(valid, np.minimum(x, max_r), _INF32)
+        dist = np.where(np.isposinf(x), max_r, dist)
+        dist = np.where(np.isneginf(x), np.minimum(lo, max_r), dist)
+    out[rows] = np.stack([dist[a:b].min(axis=0) for a, b in bounds], axis=1)
+    return out
 
 
 def reading_limits(
