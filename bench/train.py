@@ -55,6 +55,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--peer-updates", type=int, default=2, help="PPO updates per SB3 repeat (default 2)"
     )
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        help="also time each phase of --updates iterations (pinned to one core, like --peer)",
+    )
+    parser.add_argument(
+        "--profile-top", type=int, default=0, help="with --profile: cProfile's top N functions"
+    )
 
 
 def sb3_env_steps_per_s(config: Any, updates: int) -> float:
@@ -94,16 +102,11 @@ def sb3_env_steps_per_s(config: Any, updates: int) -> float:
 
 def peer_comparison(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     """mapless vs SB3, interleaved, this process pinned to one core; medians and ratio."""
-    import os
     import statistics
-
-    import torch
 
     from mapless.train.trainer import train
 
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    torch.set_num_threads(1)
+    pinned = _pin_one_core()
     ours: list[float] = []
     peer: list[float] = []
     for k in range(args.repeats):
@@ -122,7 +125,7 @@ def peer_comparison(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     mapless_sps, sb3_sps = statistics.median(ours), statistics.median(peer)
     return {
         "peer": "stable-baselines3 " + _version("stable-baselines3"),
-        "pinned_cpu": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "pinned_cpu": pinned,
         "repeats": args.repeats,
         "mapless_env_steps_per_s": [round(v, 1) for v in ours],
         "sb3_env_steps_per_s": [round(v, 1) for v in peer],
@@ -130,6 +133,39 @@ def peer_comparison(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
         "sb3_median": round(sb3_sps, 1),
         "ratio": round(mapless_sps / sb3_sps, 2),
     }
+
+
+def _pin_one_core() -> list[int] | None:
+    """Pin this process to its lowest allowed core and torch to one thread (both sides alike)."""
+    import os
+
+    import torch
+
+    torch.set_num_threads(1)
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    return sorted(os.sched_getaffinity(0))
+
+
+def phase_profile(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+    """Per-phase wall times (and optionally cProfile) of mapless PPO at the benchmark's shape."""
+    from mapless.bench.train_profile import phase_table, profile_iterations
+    from mapless.train.trainer import Trainer
+
+    pinned = _pin_one_core()
+    config = _config(
+        args, tmp / "profile", stop_at_target=False, eval_episodes=1, sim_workers=1
+    )
+    trainer = Trainer(config)
+    try:
+        profile = profile_iterations(trainer, args.updates, top=args.profile_top)
+    finally:
+        trainer.env.close()
+        trainer.eval_env.close()
+    profile["pinned_cpu"] = pinned
+    profile["table"] = phase_table(profile).splitlines()
+    return profile
 
 
 def _version(dist: str) -> str:
@@ -218,6 +254,8 @@ def run(args: argparse.Namespace) -> int:
                 "run_wall_time_s": round(result.wall_time_s, 1),
                 "env_steps_per_s_incl_updates": round(result.sps, 1),
             }
+        if args.profile:
+            results["profile"] = phase_profile(args, Path(tmp))
         if args.peer:
             results["peer_comparison"] = peer_comparison(args, Path(tmp))
     results["load_avg_at_end"] = os.getloadavg()[0]

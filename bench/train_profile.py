@@ -1,0 +1,148 @@
+"""``mapless bench train --profile``: where one PPO iteration's time goes.
+
+Runs the real :class:`~mapless.train.trainer.Trainer` at the benchmark's shape (pinned to one
+core, one torch thread, like the SB3 comparison) and times each phase of every iteration with
+wall-clock timers wrapped around the functions the trainer calls:
+
+* ``env_step``: the vector env's ``step`` (simulator, sensor, contract, reward);
+* ``policy_rollout``: the policy and value forward passes during the rollout;
+* ``rollout_other``: the rest of the rollout (buffer writes, episode bookkeeping, numpy);
+* ``gae``: :func:`~mapless.train.ppo.compute_gae`;
+* ``update``: :func:`~mapless.train.ppo.ppo_update` (all epochs and minibatches);
+* ``logging``: the rest of the iteration (episode and metric rows, learning-rate schedule).
+
+Optionally a cProfile of the same iterations (``--profile-top`` functions by own time). The
+first iteration is a warm-up and is not counted.
+"""
+
+from __future__ import annotations
+
+import cProfile
+import io
+import pstats
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+PHASES = ("env_step", "policy_rollout", "rollout_other", "gae", "update", "logging")
+
+
+class PhaseTimer:
+    """Accumulated wall time per phase name."""
+
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = {}
+        self.active = True
+
+    def wrap(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            if not self.active:
+                return fn(*args, **kwargs)
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.add(name, time.perf_counter() - t0)
+
+        return timed
+
+    def add(self, name: str, seconds: float) -> None:
+        self.totals[name] = self.totals.get(name, 0.0) + seconds
+
+
+@contextmanager
+def _patched(obj: Any, name: str, value: Any) -> Iterator[None]:
+    old = getattr(obj, name)
+    setattr(obj, name, value)
+    try:
+        yield
+    finally:
+        setattr(obj, name, old)
+
+
+def profile_iterations(trainer: Any, updates: int, top: int = 0) -> dict[str, Any]:
+    """Time ``updates`` PPO iterations of ``trainer`` phase by phase (after one warm-up)."""
+    from mapless.train import trainer as trainer_module
+
+    timer = PhaseTimer()
+    in_rollout = [False]
+    model = trainer.model
+    sample = model.sample_action_and_value
+    get_value = model.get_value
+
+    def rollout_value(obs: Any) -> Any:
+        if in_rollout[0]:
+            return timer.wrap("policy_rollout", get_value)(obs)
+        return get_value(obs)
+
+    collect = trainer.collect
+
+    def timed_collect() -> int:
+        in_rollout[0] = True
+        t0 = time.perf_counter()
+        try:
+            return int(collect())
+        finally:
+            timer.add("rollout", time.perf_counter() - t0)
+            in_rollout[0] = False
+
+    trainer.start_segment(trainer.config.seed)
+    trainer._iteration()  # warm-up: first-call costs (allocations, kernels) are not counted
+    profiler = cProfile.Profile() if top else None
+    with (
+        _patched(trainer.env, "step", timer.wrap("env_step", trainer.env.step)),
+        _patched(model, "sample_action_and_value", timer.wrap("policy_rollout", sample)),
+        _patched(model, "get_value", rollout_value),
+        _patched(trainer, "collect", timed_collect),
+        _patched(trainer_module, "compute_gae", timer.wrap("gae", trainer_module.compute_gae)),
+        _patched(trainer_module, "ppo_update", timer.wrap("update", trainer_module.ppo_update)),
+    ):
+        t0 = time.perf_counter()
+        if profiler is not None:
+            profiler.enable()
+        for _ in range(updates):
+            trainer._iteration()
+        if profiler is not None:
+            profiler.disable()
+        total = time.perf_counter() - t0
+    totals = timer.totals
+    phases = {
+        "env_step": totals.get("env_step", 0.0),
+        "policy_rollout": totals.get("policy_rollout", 0.0),
+        "rollout_other": totals.get("rollout", 0.0)
+        - totals.get("env_step", 0.0)
+        - totals.get("policy_rollout", 0.0),
+        "gae": totals.get("gae", 0.0),
+        "update": totals.get("update", 0.0),
+    }
+    phases["logging"] = total - sum(phases.values())
+    batch = trainer.config.ppo.batch_size
+    result: dict[str, Any] = {
+        "updates": updates,
+        "batch_size": batch,
+        "wall_s": round(total, 4),
+        "env_steps_per_s": round(updates * batch / total, 1),
+        "ms_per_iteration": {k: round(1e3 * v / updates, 3) for k, v in phases.items()},
+        "share": {k: round(v / total, 4) for k, v in phases.items()},
+    }
+    if profiler is not None:
+        out = io.StringIO()
+        stats = pstats.Stats(profiler, stream=out)
+        stats.sort_stats("tottime").print_stats(top)
+        result["cprofile_tottime"] = out.getvalue().splitlines()
+    return result
+
+
+def phase_table(profile: dict[str, Any]) -> str:
+    """The phase split as a Markdown table (ms per iteration and share)."""
+    lines = ["| phase | ms / iteration | share |", "|---|---:|---:|"]
+    for name in PHASES:
+        ms = profile["ms_per_iteration"][name]
+        lines.append(f"| {name} | {ms:.1f} | {100 * profile['share'][name]:.0f} % |")
+    total = sum(profile["ms_per_iteration"].values())
+    lines.append(f"| **total** | **{total:.1f}** | {profile['env_steps_per_s']:,.0f} env-steps/s |")
+    return "\n".join(lines)
+
+
+__all__ = ["PHASES", "PhaseTimer", "phase_table", "profile_iterations"]
