@@ -65,8 +65,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def sb3_env_steps_per_s(config: Any, updates: int) -> float:
-    """SB3 PPO env-steps/s (rollout + update) with ``config``'s PPO shape on its scenario."""
+def sb3_env_steps_per_s(config: Any, updates: int) -> tuple[float, float]:
+    """SB3 PPO env-steps per second and per CPU-second (rollout + update) with ``config``'s
+    PPO shape on its scenario."""
     try:
         from stable_baselines3 import PPO
         from stable_baselines3.common.vec_env import DummyVecEnv
@@ -93,11 +94,11 @@ def sb3_env_steps_per_s(config: Any, updates: int) -> float:
         verbose=0,
     )
     steps = updates * ppo.num_envs * ppo.num_steps
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=steps)
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     env.close()
-    return float(steps / elapsed)
+    return float(steps / elapsed), float(steps / cpu)
 
 
 def peer_comparison(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
@@ -109,6 +110,8 @@ def peer_comparison(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     pinned = _pin_one_core()
     ours: list[float] = []
     peer: list[float] = []
+    ours_cpu: list[float] = []
+    peer_cpu: list[float] = []
     for k in range(args.repeats):
         base = _config(args, tmp / f"peer-{k}", stop_at_target=False)
         config = _config(
@@ -120,9 +123,14 @@ def peer_comparison(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
             eval_episodes=1,  # not timed; only the end-of-run test trial
             sim_workers=1,
         )
-        ours.append(train(config).sps)
-        peer.append(sb3_env_steps_per_s(config, args.peer_updates))
+        result = train(config)
+        ours.append(result.sps)
+        ours_cpu.append(result.global_step / max(result.train_cpu_s, 1e-9))
+        sps, cpu_sps = sb3_env_steps_per_s(config, args.peer_updates)
+        peer.append(sps)
+        peer_cpu.append(cpu_sps)
     mapless_sps, sb3_sps = statistics.median(ours), statistics.median(peer)
+    mapless_cpu, sb3_cpu = statistics.median(ours_cpu), statistics.median(peer_cpu)
     return {
         "peer": "stable-baselines3 " + _version("stable-baselines3"),
         "pinned_cpu": pinned,
@@ -132,6 +140,11 @@ def peer_comparison(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
         "mapless_median": round(mapless_sps, 1),
         "sb3_median": round(sb3_sps, 1),
         "ratio": round(mapless_sps / sb3_sps, 2),
+        # Both sides run in this one pinned process, so CPU seconds are the same one core's;
+        # per CPU-second is the figure that other agents' load on the core does not inflate.
+        "mapless_env_steps_per_cpu_s": [round(v, 1) for v in ours_cpu],
+        "sb3_env_steps_per_cpu_s": [round(v, 1) for v in peer_cpu],
+        "ratio_per_cpu_s": round(mapless_cpu / sb3_cpu, 2),
     }
 
 
@@ -154,9 +167,7 @@ def phase_profile(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     from mapless.train.trainer import Trainer
 
     pinned = _pin_one_core()
-    config = _config(
-        args, tmp / "profile", stop_at_target=False, eval_episodes=1, sim_workers=1
-    )
+    config = _config(args, tmp / "profile", stop_at_target=False, eval_episodes=1, sim_workers=1)
     trainer = Trainer(config)
     try:
         profile = profile_iterations(trainer, args.updates, top=args.profile_top)

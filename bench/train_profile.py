@@ -29,26 +29,44 @@ PHASES = ("env_step", "policy_rollout", "rollout_other", "gae", "update", "loggi
 
 
 class PhaseTimer:
-    """Accumulated wall time per phase name."""
+    """Accumulated wall and CPU time (``time.process_time``) per phase name.
+
+    CPU time is the robust figure on a shared machine: other processes on the core inflate
+    the wall time of a phase but not its CPU time.
+    """
 
     def __init__(self) -> None:
-        self.totals: dict[str, float] = {}
-        self.active = True
+        self.wall: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
 
     def wrap(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
         def timed(*args: Any, **kwargs: Any) -> Any:
-            if not self.active:
-                return fn(*args, **kwargs)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             try:
                 return fn(*args, **kwargs)
             finally:
-                self.add(name, time.perf_counter() - t0)
+                self.add(name, time.perf_counter() - t0, time.process_time() - c0)
 
         return timed
 
-    def add(self, name: str, seconds: float) -> None:
-        self.totals[name] = self.totals.get(name, 0.0) + seconds
+    def add(self, name: str, wall_s: float, cpu_s: float) -> None:
+        self.wall[name] = self.wall.get(name, 0.0) + wall_s
+        self.cpu[name] = self.cpu.get(name, 0.0) + cpu_s
+
+
+def _split(totals: dict[str, float], total: float) -> dict[str, float]:
+    """The phases of :data:`PHASES` from the timers' totals and the iterations' total."""
+    phases = {
+        "env_step": totals.get("env_step", 0.0),
+        "policy_rollout": totals.get("policy_rollout", 0.0),
+        "rollout_other": totals.get("rollout", 0.0)
+        - totals.get("env_step", 0.0)
+        - totals.get("policy_rollout", 0.0),
+        "gae": totals.get("gae", 0.0),
+        "update": totals.get("update", 0.0),
+    }
+    phases["logging"] = total - sum(phases.values())
+    return phases
 
 
 @contextmanager
@@ -63,6 +81,7 @@ def _patched(obj: Any, name: str, value: Any) -> Iterator[None]:
 
 def profile_iterations(trainer: Any, updates: int, top: int = 0) -> dict[str, Any]:
     """Time ``updates`` PPO iterations of ``trainer`` phase by phase (after one warm-up)."""
+    from mapless.train import ppo
     from mapless.train import trainer as trainer_module
 
     timer = PhaseTimer()
@@ -80,11 +99,9 @@ def profile_iterations(trainer: Any, updates: int, top: int = 0) -> dict[str, An
 
     def timed_collect() -> int:
         in_rollout[0] = True
-        t0 = time.perf_counter()
         try:
-            return int(collect())
+            return int(timer.wrap("rollout", collect)())
         finally:
-            timer.add("rollout", time.perf_counter() - t0)
             in_rollout[0] = False
 
     trainer.start_segment(trainer.config.seed)
@@ -95,36 +112,31 @@ def profile_iterations(trainer: Any, updates: int, top: int = 0) -> dict[str, An
         _patched(model, "sample_action_and_value", timer.wrap("policy_rollout", sample)),
         _patched(model, "get_value", rollout_value),
         _patched(trainer, "collect", timed_collect),
-        _patched(trainer_module, "compute_gae", timer.wrap("gae", trainer_module.compute_gae)),
-        _patched(trainer_module, "ppo_update", timer.wrap("update", trainer_module.ppo_update)),
+        # the trainer calls these by its own module-level names
+        _patched(trainer_module, "compute_gae", timer.wrap("gae", ppo.compute_gae)),
+        _patched(trainer_module, "ppo_update", timer.wrap("update", ppo.ppo_update)),
     ):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if profiler is not None:
             profiler.enable()
         for _ in range(updates):
             trainer._iteration()
         if profiler is not None:
             profiler.disable()
-        total = time.perf_counter() - t0
-    totals = timer.totals
-    phases = {
-        "env_step": totals.get("env_step", 0.0),
-        "policy_rollout": totals.get("policy_rollout", 0.0),
-        "rollout_other": totals.get("rollout", 0.0)
-        - totals.get("env_step", 0.0)
-        - totals.get("policy_rollout", 0.0),
-        "gae": totals.get("gae", 0.0),
-        "update": totals.get("update", 0.0),
-    }
-    phases["logging"] = total - sum(phases.values())
-    batch = trainer.config.ppo.batch_size
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    cpu_phases = _split(timer.cpu, cpu)
+    wall_phases = _split(timer.wall, wall)
+    steps = updates * trainer.config.ppo.batch_size
     result: dict[str, Any] = {
         "updates": updates,
-        "batch_size": batch,
-        "wall_s": round(total, 4),
-        "env_steps_per_s": round(updates * batch / total, 1),
-        "ms_per_iteration": {k: round(1e3 * v / updates, 3) for k, v in phases.items()},
-        "share": {k: round(v / total, 4) for k, v in phases.items()},
+        "batch_size": trainer.config.ppo.batch_size,
+        "wall_s": round(wall, 4),
+        "cpu_s": round(cpu, 4),
+        "env_steps_per_s": round(steps / wall, 1),
+        "env_steps_per_cpu_s": round(steps / cpu, 1),
+        "cpu_ms_per_iteration": {k: round(1e3 * v / updates, 3) for k, v in cpu_phases.items()},
+        "wall_ms_per_iteration": {k: round(1e3 * v / updates, 3) for k, v in wall_phases.items()},
+        "cpu_share": {k: round(v / cpu, 4) for k, v in cpu_phases.items()},
     }
     if profiler is not None:
         out = io.StringIO()
@@ -135,13 +147,17 @@ def profile_iterations(trainer: Any, updates: int, top: int = 0) -> dict[str, An
 
 
 def phase_table(profile: dict[str, Any]) -> str:
-    """The phase split as a Markdown table (ms per iteration and share)."""
-    lines = ["| phase | ms / iteration | share |", "|---|---:|---:|"]
+    """The phase split as a Markdown table (CPU and wall ms per iteration, CPU share)."""
+    cpu, wall = profile["cpu_ms_per_iteration"], profile["wall_ms_per_iteration"]
+    lines = ["| phase | CPU ms / iteration | share | wall ms |", "|---|---:|---:|---:|"]
     for name in PHASES:
-        ms = profile["ms_per_iteration"][name]
-        lines.append(f"| {name} | {ms:.1f} | {100 * profile['share'][name]:.0f} % |")
-    total = sum(profile["ms_per_iteration"].values())
-    lines.append(f"| **total** | **{total:.1f}** | {profile['env_steps_per_s']:,.0f} env-steps/s |")
+        share = 100 * profile["cpu_share"][name]
+        lines.append(f"| {name} | {cpu[name]:.1f} | {share:.0f} % | {wall[name]:.1f} |")
+    lines.append(
+        f"| **total** | **{sum(cpu.values()):.1f}** "
+        f"({profile['env_steps_per_cpu_s']:,.0f} steps/CPU-s) | | {sum(wall.values()):.1f} "
+        f"({profile['env_steps_per_s']:,.0f} steps/s) |"
+    )
     return "\n".join(lines)
 
 

@@ -183,3 +183,4 @@ def test_bench_train_peer_sb3_reports_ratio(tmp_path: Path) -> None:
     assert len(peer["mapless_env_steps_per_s"]) == len(peer["sb3_env_steps_per_s"]) == 2
     assert peer["ratio"] == pytest.approx(peer["mapless_median"] / peer["sb3_median"], rel=1e-2)
     assert peer["peer"].startswith("stable-baselines3 2.9") and len(peer["pinned_cpu"]) == 1
+    assert len(peer["sb3_env_steps_per_cpu_s"]) == 2 and peer["ratio_per_cpu_s"] > 0

@@ -104,6 +104,28 @@ def test_rollout_fast_path_matches_distribution() -> None:
     )
 
 
+@pytest.mark.parametrize("arch", ["residual", "vanilla"])
+def test_closed_form_gaussian_matches_torch_distributions(arch: str) -> None:
+    """The update's closed-form logprob/entropy equal torch's Normal, values and gradients."""
+    torch.manual_seed(3)
+    model = ActorCritic(ModelConfig(arch=arch))
+    with torch.no_grad():
+        model.actor_logstd.copy_(torch.tensor([[-0.3, 0.4]]))
+    obs, action = torch.rand(32, 14), 2.0 * torch.randn(32, 2)
+    _, logprob, entropy, _ = model.get_action_and_value(obs, action)
+    dist = model.distribution(obs)
+    logprob_ref = dist.log_prob(action).sum(-1)
+    entropy_ref = dist.entropy().sum(-1)
+    torch.testing.assert_close(logprob, logprob_ref)
+    torch.testing.assert_close(entropy, entropy_ref)
+    grads = torch.autograd.grad((logprob + entropy).sum(), list(model.actor.parameters()))
+    grads_ref = torch.autograd.grad(
+        (logprob_ref + entropy_ref).sum(), list(model.actor.parameters())
+    )
+    for g, g_ref in zip(grads, grads_ref, strict=True):
+        torch.testing.assert_close(g, g_ref)
+
+
 def test_vanilla_is_2x64_and_residual_has_skips() -> None:
     vanilla = ActorCritic(arch="vanilla")
     linears = [m for m in vanilla.actor if isinstance(m, nn.Linear)]

@@ -245,6 +245,9 @@ class ActorCritic(nn.Module):
         return mean
 
     def distribution(self, obs: torch.Tensor) -> Normal:
+        """The policy's Gaussian at ``obs`` as a ``torch.distributions.Normal`` (for analysis;
+        training uses the closed forms :func:`gaussian_log_prob` and :func:`gaussian_entropy`,
+        which compute the same values with a fraction of the tensor operations)."""
         mean = self.action_mean(obs)
         std = torch.exp(self.actor_logstd.expand_as(mean))
         return Normal(mean, std)
@@ -256,31 +259,30 @@ class ActorCritic(nn.Module):
 
         ``action`` is the raw Gaussian sample (not clipped); the environment gets
         :func:`clip_action` of it. logprob and entropy are summed over action dimensions.
+        One normalizer pass feeds both networks.
         """
-        dist = self.distribution(obs)
-        # torch.distributions leaves these unannotated
+        x = self.obs_normalizer(obs)
+        mean: torch.Tensor = self.actor(x)
+        logstd = self.actor_logstd.expand_as(mean)
         if action is None:
-            action = dist.sample()  # type: ignore[no-untyped-call]
-        logprob = dist.log_prob(action).sum(-1)  # type: ignore[no-untyped-call]
-        entropy = dist.entropy().sum(-1)  # type: ignore[no-untyped-call]
-        return action, logprob, entropy, self.get_value(obs)
+            action = mean + logstd.exp() * torch.randn_like(mean)
+        logprob = gaussian_log_prob(action, mean, logstd)
+        entropy = gaussian_entropy(logstd)
+        return action, logprob, entropy, self.critic(x).squeeze(-1)
 
     @torch.no_grad()
     def sample_action_and_value(
         self, obs: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Rollout fast path: (raw action sample, logprob, value) with one normalizer pass.
+        """Rollout fast path: (raw action sample, logprob, value) without the entropy.
 
-        Same distribution and log-probability as :meth:`get_action_and_value`, without
-        building a ``Normal`` or computing the entropy.
+        Same distribution and log-probability as :meth:`get_action_and_value`.
         """
         x = self.obs_normalizer(obs)
         mean = self.actor(x)
         logstd = self.actor_logstd.expand_as(mean)
-        std = logstd.exp()
-        action = mean + std * torch.randn_like(mean)
-        logprob = (-0.5 * ((action - mean) / std).square() - logstd - _HALF_LOG_2PI).sum(-1)
-        return action, logprob, self.critic(x).squeeze(-1)
+        action = mean + logstd.exp() * torch.randn_like(mean)
+        return action, gaussian_log_prob(action, mean, logstd), self.critic(x).squeeze(-1)
 
     def policy_module(self) -> DeterministicPolicy:
         """The deployable deterministic policy (shares this model's parameters and buffers)."""
@@ -299,6 +301,24 @@ class ActorCritic(nn.Module):
         return sum(p.numel() for p in self.parameters())
 
 
+def gaussian_log_prob(
+    action: torch.Tensor, mean: torch.Tensor, logstd: torch.Tensor
+) -> torch.Tensor:
+    """log N(action; mean, exp(logstd)) summed over the last (action) dimension.
+
+    ``−½·((a − μ)/σ)² − log σ − ½·log 2π`` per dimension: the same value as
+    ``Normal(mean, std).log_prob(action).sum(-1)`` (tested) in five tensor operations.
+    """
+    z = (action - mean) / logstd.exp()
+    return (-0.5 * z.square() - logstd - _HALF_LOG_2PI).sum(-1)
+
+
+def gaussian_entropy(logstd: torch.Tensor) -> torch.Tensor:
+    """Entropy of a diagonal Gaussian summed over the last dimension: ``Σ (½ + ½·log 2π + log σ)``
+    (``Normal(mean, std).entropy().sum(-1)``; it does not depend on the mean)."""
+    return (logstd + (0.5 + _HALF_LOG_2PI)).sum(-1)
+
+
 def clip_action(action: torch.Tensor | np.ndarray) -> np.ndarray:
     """What the environment receives for a raw Gaussian sample: clip to [−1, 1], float32."""
     a = action.detach().cpu().numpy() if isinstance(action, torch.Tensor) else np.asarray(action)
@@ -315,4 +335,6 @@ __all__ = [
     "ResidualBlock",
     "build_network",
     "clip_action",
+    "gaussian_entropy",
+    "gaussian_log_prob",
 ]

@@ -335,7 +335,7 @@ def episode_outcome(infos: dict[str, Any], i: int, mode: str, terminated: bool) 
     return Outcome.RUNNING
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def collect_rollout(
     env: Any, model: ActorCritic, state: RolloutState, buffer: RolloutBuffer
 ) -> int:

@@ -57,6 +57,7 @@ class Progress:
     episodes: int = 0
     successes: int = 0
     train_time_s: float = 0.0
+    train_cpu_s: float = 0.0  # CPU time of this process in the iterations (not sim workers')
     wall_time_s: float = 0.0
     best_success: float = -1.0
     evals: list[dict[str, Any]] = field(default_factory=list)
@@ -85,6 +86,7 @@ class TrainResult:
     wall_time_s: float
     train_time_s: float
     sps: float
+    train_cpu_s: float
     steps_to_target: int
     episodes_to_target: int
     time_to_target_s: float
@@ -150,8 +152,10 @@ class Trainer:
         self.config = dataclasses.replace(config, model=model_config)
         self.model = ActorCritic(model_config)
         self.model.train()
+        # fused: one kernel per step for all parameters instead of ~10 tensor operations per
+        # parameter (docs/benchmarks.md, train profile: a third less update time on CPU).
         self.optimizer = torch.optim.Adam(
-            self.model.parameters(), lr=ppo.learning_rate, eps=ppo.adam_eps
+            self.model.parameters(), lr=ppo.learning_rate, eps=ppo.adam_eps, fused=True
         )
         self.eval_env = make_vec_env(
             config.scenario,
@@ -268,7 +272,7 @@ class Trainer:
             lr = annealed_learning_rate(ppo.learning_rate, p.update / num_updates)
             for group in self.optimizer.param_groups:
                 group["lr"] = lr
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         self.rollout.episodes.clear()
         steps = self.collect()
         t1 = time.perf_counter()
@@ -287,6 +291,7 @@ class Trainer:
         p.update += 1
         p.global_step += steps
         p.train_time_s += t2 - t0
+        p.train_cpu_s += time.process_time() - c0
         for ep in self.rollout.episodes:
             p.episodes += 1
             success = ep.outcome == Outcome.GOAL
@@ -445,6 +450,7 @@ class Trainer:
             wall_time_s=p.wall_time_s,
             train_time_s=p.train_time_s,
             sps=p.global_step / max(p.train_time_s, 1e-9),
+            train_cpu_s=p.train_cpu_s,
             steps_to_target=p.target_step,
             episodes_to_target=p.target_episodes,
             time_to_target_s=p.target_time_s,
