@@ -280,9 +280,12 @@ class ActorCritic(nn.Module):
         """
         x = self.obs_normalizer(obs)
         mean = self.actor(x)
-        logstd = self.actor_logstd.expand_as(mean)
-        action = mean + logstd.exp() * torch.randn_like(mean)
-        return action, gaussian_log_prob(action, mean, logstd), self.critic(x).squeeze(-1)
+        noise = torch.randn_like(mean)
+        action = mean + self.actor_logstd.exp() * noise
+        # log N(action; mean, σ) with (action − mean)/σ = noise: fewer operations than
+        # gaussian_log_prob (equal up to rounding, tested)
+        logprob = -0.5 * noise.square().sum(-1) - (self.actor_logstd + _HALF_LOG_2PI).sum()
+        return action, logprob, self.critic(x).squeeze(-1)
 
     def policy_module(self) -> DeterministicPolicy:
         """The deployable deterministic policy (shares this model's parameters and buffers)."""

@@ -350,24 +350,25 @@ def collect_rollout(
     for step in range(num_steps):
         obs_t = torch.as_tensor(state.next_obs)
         action, logprob, value = model.sample_action_and_value(obs_t)
+        action_np = action.numpy()  # a view (no copy), as are the next two
         buffer.obs[step] = state.next_obs
-        buffer.actions[step] = action.numpy()
+        buffer.actions[step] = action_np
         buffer.logprobs[step] = logprob.numpy()
         buffer.values[step] = value.numpy()
         valid = ~state.pending_reset
         buffer.valid[step] = valid
 
-        next_obs, reward, terminated, truncated, infos = env.step(clip_action(action))
-        reward = np.asarray(reward, dtype=np.float64)
+        next_obs, reward, terminated, truncated, infos = env.step(clip_action(action_np))
+        reward = np.where(valid, np.asarray(reward, dtype=np.float64), 0.0)
         terminated = np.asarray(terminated, dtype=bool) & valid
         truncated = np.asarray(truncated, dtype=bool) & valid
         done = terminated | truncated
-        buffer.rewards[step] = np.where(valid, reward, 0.0)
+        buffer.rewards[step] = reward
         buffer.terminations[step] = terminated
         buffer.episode_ends[step] = done
         steps += int(valid.sum())
 
-        state.episode_return += np.where(valid, reward, 0.0)
+        state.episode_return += reward
         state.episode_length += valid
         for i in np.flatnonzero(done):
             state.episodes.append(
