@@ -65,9 +65,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def sb3_env_steps_per_s(config: Any, updates: int) -> tuple[float, float]:
-    """SB3 PPO env-steps per second and per CPU-second (rollout + update) with ``config``'s
-    PPO shape on its scenario."""
+def sb3_ppo(config: Any) -> tuple[Any, Any]:
+    """SB3's PPO and its ``DummyVecEnv`` with ``config``'s PPO shape on its scenario."""
     try:
         from stable_baselines3 import PPO
         from stable_baselines3.common.vec_env import DummyVecEnv
@@ -93,7 +92,14 @@ def sb3_env_steps_per_s(config: Any, updates: int) -> tuple[float, float]:
         seed=config.seed,
         verbose=0,
     )
-    steps = updates * ppo.num_envs * ppo.num_steps
+    return model, env
+
+
+def sb3_env_steps_per_s(config: Any, updates: int) -> tuple[float, float]:
+    """SB3 PPO env-steps per second and per CPU-second (rollout + update) with ``config``'s
+    PPO shape on its scenario."""
+    model, env = sb3_ppo(config)
+    steps = updates * config.ppo.batch_size
     t0, c0 = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=steps)
     elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -176,6 +182,16 @@ def phase_profile(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
         trainer.eval_env.close()
     profile["pinned_cpu"] = pinned
     profile["table"] = phase_table(profile).splitlines()
+    if args.peer == "sb3":
+        from mapless.bench.train_profile import profile_sb3
+
+        model, env = sb3_ppo(config)
+        try:
+            peer = profile_sb3(model, args.peer_updates, config.ppo.batch_size)
+        finally:
+            env.close()
+        peer["table"] = phase_table(peer).splitlines()
+        profile["sb3"] = peer
     return profile
 
 

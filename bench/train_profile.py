@@ -126,10 +126,50 @@ def profile_iterations(trainer: Any, updates: int, top: int = 0) -> dict[str, An
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     cpu_phases = _split(timer.cpu, cpu)
     wall_phases = _split(timer.wall, wall)
-    steps = updates * trainer.config.ppo.batch_size
-    result: dict[str, Any] = {
+    batch = trainer.config.ppo.batch_size
+    result = _report(updates, batch, wall, cpu, cpu_phases, wall_phases)
+    if profiler is not None:
+        out = io.StringIO()
+        stats = pstats.Stats(profiler, stream=out)
+        stats.sort_stats("tottime").print_stats(top)
+        result["cprofile_tottime"] = out.getvalue().splitlines()
+    return result
+
+
+def profile_sb3(model: Any, updates: int, batch_size: int) -> dict[str, Any]:
+    """The same split for SB3's PPO ``model`` (``learn`` for ``updates`` iterations).
+
+    SB3's ``collect_rollouts`` is the rollout (its ``env.step_wait`` the env step, the rest is
+    its policy forward and buffer); ``train`` is the update. SB3 has no separate GAE phase (it
+    runs inside the rollout's end) and no logging at ``verbose=0``.
+    """
+    timer = PhaseTimer()
+    env = model.get_env()
+    with (
+        _patched(env, "step_wait", timer.wrap("env_step", env.step_wait)),
+        _patched(model, "collect_rollouts", timer.wrap("rollout", model.collect_rollouts)),
+        _patched(model, "train", timer.wrap("update", model.train)),
+    ):
+        t0, c0 = time.perf_counter(), time.process_time()
+        model.learn(total_timesteps=updates * batch_size)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    cpu_phases, wall_phases = _split(timer.cpu, cpu), _split(timer.wall, wall)
+    # SB3's policy forward is not wrapped separately: it is in rollout_other.
+    return _report(updates, batch_size, wall, cpu, cpu_phases, wall_phases)
+
+
+def _report(
+    updates: int,
+    batch_size: int,
+    wall: float,
+    cpu: float,
+    cpu_phases: dict[str, float],
+    wall_phases: dict[str, float],
+) -> dict[str, Any]:
+    steps = updates * batch_size
+    return {
         "updates": updates,
-        "batch_size": trainer.config.ppo.batch_size,
+        "batch_size": batch_size,
         "wall_s": round(wall, 4),
         "cpu_s": round(cpu, 4),
         "env_steps_per_s": round(steps / wall, 1),
@@ -138,12 +178,6 @@ def profile_iterations(trainer: Any, updates: int, top: int = 0) -> dict[str, An
         "wall_ms_per_iteration": {k: round(1e3 * v / updates, 3) for k, v in wall_phases.items()},
         "cpu_share": {k: round(v / cpu, 4) for k, v in cpu_phases.items()},
     }
-    if profiler is not None:
-        out = io.StringIO()
-        stats = pstats.Stats(profiler, stream=out)
-        stats.sort_stats("tottime").print_stats(top)
-        result["cprofile_tottime"] = out.getvalue().splitlines()
-    return result
 
 
 def phase_table(profile: dict[str, Any]) -> str:
@@ -161,4 +195,4 @@ def phase_table(profile: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["PHASES", "PhaseTimer", "phase_table", "profile_iterations"]
+__all__ = ["PHASES", "PhaseTimer", "phase_table", "profile_iterations", "profile_sb3"]

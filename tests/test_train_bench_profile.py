@@ -41,3 +41,21 @@ def test_bench_train_profile_splits_the_iteration(tmp_path: Path) -> None:
     assert (
         profile["table"][0].startswith("| phase |") and len(profile["table"]) == 2 + len(PHASES) + 1
     )
+
+
+def test_bench_train_profile_splits_sb3_alike(tmp_path: Path) -> None:
+    pytest.importorskip("stable_baselines3", reason="the optional peers extra is not installed")
+    pytest.importorskip("mapless.sim.env")
+    parser = argparse.ArgumentParser()
+    bench.configure(parser)
+    argv = ["--scenario", "paper", "--arch", "vanilla", "--updates", "2", "--num-envs", "4"]
+    argv += ["--profile", "--peer-updates", "2"]
+    args = parser.parse_args(argv)
+    args.peer, args.out = "sb3", None
+    profile = bench.phase_profile(args, tmp_path)
+    sb3 = profile["sb3"]
+    assert sb3["updates"] == 2 and sb3["batch_size"] == 4 * 64
+    for phase in ("env_step", "rollout_other", "update"):
+        assert sb3["cpu_ms_per_iteration"][phase] > 0.0, phase
+    assert sb3["cpu_ms_per_iteration"]["policy_rollout"] == 0.0  # inside SB3's rollout_other
+    assert sum(sb3["cpu_share"].values()) == pytest.approx(1.0, abs=1e-3)
