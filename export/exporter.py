@@ -95,15 +95,20 @@ def _quiet_torch_export() -> Iterator[None]:
             lg.setLevel(level)
 
 
-def module_to_onnx(module: nn.Module, opset: int = OPSET) -> onnx.ModelProto:
-    """Export ``module`` (obs (B, 14) → action (B, 2)) to an in-memory ONNX model.
+def module_to_onnx(
+    module: nn.Module, opset: int = OPSET, obs_dim: int = STATE_DIM
+) -> onnx.ModelProto:
+    """Export ``module`` (obs (B, obs_dim) → action (B, 2)) to an in-memory ONNX model.
+
+    ``obs_dim`` is the contract's :attr:`~mapless.runtime.contract.Contract.obs_dim` (14, or
+    14·k for the history variant).
 
     Raises:
         ExportError: the exporter failed, the opset is not the pinned one, the graph has
             external data, or its inputs/outputs are not ``obs`` [batch, 14] → ``action``.
     """
     module = module.eval()
-    example = (torch.zeros(2, STATE_DIM, dtype=torch.float32),)
+    example = (torch.zeros(2, obs_dim, dtype=torch.float32),)
     batch = torch.export.Dim("batch", min=1)
     try:
         with _quiet_torch_export(), torch.no_grad():
@@ -199,7 +204,7 @@ def export_module(
     if target.is_dir():
         raise ExportError(f"output {target} is a directory; expected a .onnx file path")
     target.parent.mkdir(parents=True, exist_ok=True)
-    model = module_to_onnx(module)
+    model = module_to_onnx(module, obs_dim=contract.obs_dim)
     entries = md.build_metadata(
         contract=contract,
         exporter=EXPORTER,

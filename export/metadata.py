@@ -20,7 +20,7 @@ from typing import Any
 import onnx
 
 from mapless.runtime import onnx_policy as op
-from mapless.runtime.contract import ACTION_DIM, CONTRACT_VERSION, STATE_DIM, Contract
+from mapless.runtime.contract import ACTION_DIM, CONTRACT_VERSION, Contract
 from mapless.runtime.integrity import model_digest
 from mapless.runtime.version import __version__, git_commit
 
@@ -88,9 +88,14 @@ def build_metadata(
         op.KEY_CONTRACT_VERSION: CONTRACT_VERSION,
         op.KEY_CONTRACT_FINGERPRINT: contract.fingerprint,
         op.KEY_CONTRACT: canonical_json(contract.to_dict()),
-        op.KEY_OBS_DIM: str(STATE_DIM),
+        op.KEY_OBS_DIM: str(contract.obs_dim),
         op.KEY_ACTION_DIM: str(ACTION_DIM),
-        op.KEY_INPUT: f"{op.INPUT_NAME}: float32 [batch, {STATE_DIM}], the contract's state",
+        op.KEY_INPUT: f"{op.INPUT_NAME}: float32 [batch, {contract.obs_dim}], "
+        + (
+            "the contract's state"
+            if contract.history == 1
+            else f"the contract's last {contract.history} states, oldest first"
+        ),
         op.KEY_OUTPUT: f"{op.OUTPUT_NAME}: float32 [batch, {ACTION_DIM}] in [-1, 1], (left, right)",
         op.KEY_GRAPH: graph,
         op.KEY_ARCHITECTURE: canonical_json(dict(architecture)),

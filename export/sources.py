@@ -74,9 +74,9 @@ def random_states(contract: Contract, n: int, seed: int = 0) -> StateSource:
     """
     rng = np.random.default_rng(seed)
     low, high = contract.state_bounds()
-    states = rng.uniform(low, high, size=(n, STATE_DIM)).astype(np.float32)
+    states = rng.uniform(low, high, size=(n, low.size)).astype(np.float32)
     corners = np.stack(
-        [low, high, np.where(np.arange(STATE_DIM) % 2 == 0, low, high), (low + high) / 2]
+        [low, high, np.where(np.arange(low.size) % 2 == 0, low, high), (low + high) / 2]
     ).astype(np.float32)
     k = min(n, len(corners))
     states[:k] = corners[:k]
@@ -143,7 +143,8 @@ def synthetic_goal_states(
 
     The robot sits at the origin facing +x; goals are uniform in distance (0 to 1.2× the goal
     scale, so clipping at 1 is exercised) and bearing (−π to π); previous actions uniform in
-    [−1, 1]². Everything goes through :func:`build_states`, the path the robot uses.
+    [−1, 1]². Everything goes through :func:`build_states`, the path the robot uses. Under
+    the history variant each observation is its state stacked k times (a restarted history).
     """
     rows = sectors[np.arange(n) % sectors.shape[0]]
     distance = rng.uniform(0.0, 1.2 * contract.goal_distance_scale_m, size=n)
@@ -151,7 +152,8 @@ def synthetic_goal_states(
     goals = np.stack([distance * np.cos(bearing), distance * np.sin(bearing)], axis=1)
     poses = np.zeros((n, 3))
     prev = rng.uniform(-1.0, 1.0, size=(n, ACTION_DIM))
-    return build_states(rows, poses, goals, prev, contract)
+    states = build_states(rows, poses, goals, prev, contract)
+    return np.tile(states, (1, contract.history)) if contract.history > 1 else states
 
 
 def bag_states(
@@ -233,6 +235,7 @@ def sim_states(
     """
     try:
         factory = _sim_factory()
+        from mapless.sim.config import contract_variant_options
     except ImportError as exc:
         return _skipped("sim", f"the simulator is not available ({exc})")
     rng = np.random.default_rng(seed)
@@ -241,7 +244,12 @@ def sim_states(
     per = -(-n // len(scenarios))
     for k, scenario in enumerate(scenarios):
         try:
-            envs = factory(scenario=scenario, num_envs=num_envs, robot=contract.robot.name)
+            envs = factory(
+                scenario=scenario,
+                num_envs=num_envs,
+                robot=contract.robot.name,
+                **contract_variant_options(contract),
+            )
         except MaplessError as exc:
             return _skipped("sim", f"the simulator cannot run scenario {scenario!r}: {exc}")
         try:
@@ -253,12 +261,12 @@ def sim_states(
                     f"{contract.fingerprint}",
                 )
             obs, _ = envs.reset(seed=seed + k)
-            got = [np.asarray(obs, dtype=np.float32).reshape(-1, STATE_DIM)]
+            got = [np.asarray(obs, dtype=np.float32).reshape(-1, contract.obs_dim)]
             total, steps = got[0].shape[0], 0
             while total < per:
                 actions = rng.uniform(-1.0, 1.0, size=(num_envs, ACTION_DIM))
                 obs, *_ = envs.step(actions.astype(np.float32))
-                got.append(np.asarray(obs, dtype=np.float32).reshape(-1, STATE_DIM))
+                got.append(np.asarray(obs, dtype=np.float32).reshape(-1, contract.obs_dim))
                 total += got[-1].shape[0]
                 steps += 1
         finally:

@@ -20,8 +20,11 @@ from typing import Any, Protocol, cast
 import numpy as np
 import numpy.typing as npt
 
+from mapless.runtime.clearance import ClearanceCap
 from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.history import check_history
 from mapless.runtime.profiles import DEFAULT_PROFILE, RobotProfile, load_profile
+from mapless.runtime.variants import variant_of
 
 CONTRACT_VERSION = "1.0"
 N_SECTORS = 9
@@ -521,18 +524,43 @@ class Contract:
         goal_distance_scale_m: goal distance is divided by this and clipped to [0, 1].
         control_period_s: one policy step per scan at this period (5 Hz = TurtleBot3 LDS-01).
         robot: the differential-drive profile actions are converted with.
+        clearance: opt-in variant: the clearance safety cap applied to every action before it
+            becomes a command (:mod:`mapless.runtime.clearance`); None (default): no cap.
+        history: opt-in variant: the observation is the last ``history`` states stacked,
+            oldest first (:mod:`mapless.runtime.history`); 1 (default): the paper's state.
+
+    The two variants enter :meth:`to_dict` (and so the fingerprint) only when they are on:
+    the default contract's parameters and fingerprint are those of the paper's 14-value state.
     """
 
     max_range_m: float = 3.5
     goal_distance_scale_m: float = 5.0
     control_period_s: float = 0.2
     robot: RobotProfile = field(default_factory=lambda: load_profile(DEFAULT_PROFILE))
+    clearance: ClearanceCap | None = None
+    history: int = 1
 
     def __post_init__(self) -> None:
         for name in ("max_range_m", "goal_distance_scale_m", "control_period_s"):
             value = getattr(self, name)
             if finite_float(value, f"contract {name}") <= 0:
                 raise MaplessRuntimeError(f"contract {name} must be finite and > 0, got {value!r}")
+        if self.clearance is not None and not isinstance(self.clearance, ClearanceCap):
+            raise MaplessRuntimeError(
+                "contract clearance must be a ClearanceCap or None, got "
+                f"{type(self.clearance).__name__} {self.clearance!r}"
+            )
+        object.__setattr__(self, "history", check_history(self.history))
+
+    @property
+    def obs_dim(self) -> int:
+        """Size of the policy's observation: 14, or 14·history for the memory variant."""
+        return STATE_DIM * self.history
+
+    @property
+    def is_variant(self) -> bool:
+        """True when an opt-in variant (clearance cap or history) is on."""
+        return self.clearance is not None or self.history != 1
 
     @classmethod
     def for_profile(cls, profile: str | RobotProfile, **kwargs: Any) -> Contract:
@@ -560,7 +588,21 @@ class Contract:
                 k: (_round(float(v)) if isinstance(v, int | float) else v)
                 for k, v in self.robot.to_dict().items()
             },
+            **self._variant_dict(),
         }
+
+    def _variant_dict(self) -> dict[str, Any]:
+        """The variants' fingerprinted parameters (read back by ``variants.variant_of``)."""
+        out: dict[str, Any] = {}
+        if self.clearance is not None:
+            out["clearance_cap"] = self.clearance.to_dict()
+        if self.history != 1:
+            out["history"] = self.history
+            out["observation"] = (
+                f"the last {self.history} states stacked, oldest first ({self.obs_dim} values); "
+                "restarted (every slot = the current state) at reset, new goal or zero command"
+            )
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Contract:
@@ -576,6 +618,7 @@ class Contract:
             goal_distance_scale_m=float(data["goal_distance_scale_m"]),
             control_period_s=float(data["control_period_s"]),
             robot=RobotProfile.from_dict(dict(data["robot"])),
+            **variant_of(data),
         )
 
     @functools.cached_property
@@ -617,6 +660,8 @@ class Contract:
         low = np.zeros(STATE_DIM, dtype=np.float32)
         high = np.ones(STATE_DIM, dtype=np.float32)
         low[N_SECTORS + 1 :] = -1.0
+        if self.history != 1:
+            return np.tile(low, self.history), np.tile(high, self.history)
         return low, high
 
 
@@ -816,6 +861,11 @@ def _sanitize_one(value: float) -> float:
     return 0.0 if value != value else -1.0 if value < -1.0 else 1.0 if value > 1.0 else value
 
 
+def sanitize_pair(pair: Sequence[float]) -> tuple[float, float]:
+    """:func:`sanitize_actions` for one (left, right) pair of Python floats."""
+    return _sanitize_one(pair[0]), _sanitize_one(pair[1])
+
+
 def _clip_one(value: float, limit: float) -> float:
     """np.clip(value, -limit, limit) for one non-NaN Python float."""
     return -limit if value < -limit else limit if value > limit else value
@@ -920,8 +970,27 @@ def contract_summary(contract: Contract) -> dict[str, Any]:
         "robot": contract.robot.name,
         "max_range_m": contract.max_range_m,
         "control_period_s": contract.control_period_s,
-        "state_dim": STATE_DIM,
+        "state_dim": contract.obs_dim,
     }
+
+
+def contract_actions_to_commands(
+    actions: npt.ArrayLike, sectors_m: npt.ArrayLike, contract: Contract
+) -> WheelCommands:
+    """The contract's command path: sanitize, the clearance cap (when the contract has one,
+    using the sectors (..., 9) in metres of the scan the policy saw), then
+    :func:`actions_to_commands`. Without a cap it is :func:`actions_to_commands`."""
+    cap = contract.clearance
+    if cap is None:
+        return actions_to_commands(actions, contract.robot)
+    raw = _actions_array(actions)
+    if raw.shape == (ACTION_DIM,):
+        left, right = raw.tolist()
+        sectors = np.asarray(sectors_m).reshape(N_SECTORS)
+        pair = cap.apply_pair(_sanitize_one(left), _sanitize_one(right), sectors)
+        return _command_one(*pair, contract.robot)
+    capped = cap.apply(sanitize_actions(raw), sectors_m)
+    return actions_to_commands(capped, contract.robot)
 
 
 __all__ = [
@@ -947,12 +1016,14 @@ __all__ = [
     "command_from_pair",
     "compute_sectors",
     "compute_sectors_batch",
+    "contract_actions_to_commands",
     "contract_summary",
     "fingerprint_of",
     "finite_float",
     "goal_in_robot_frame",
     "reading_limits",
     "sanitize_actions",
+    "sanitize_pair",
     "scan_to_sectors",
     "sector_layout",
     "sectors_from_ranges",

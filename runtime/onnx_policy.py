@@ -198,18 +198,19 @@ def check_metadata(metadata: Mapping[str, str], contract: Contract, what: str) -
             f"{what}: metadata format version {metadata[KEY_FORMAT_VERSION]!r} is not "
             f"supported by this runtime (it reads version {FORMAT_VERSION}); upgrade mapless"
         )
-    for key, expected in ((KEY_OBS_DIM, STATE_DIM), (KEY_ACTION_DIM, ACTION_DIM)):
-        if metadata[key] != str(expected):
-            raise MaplessRuntimeError(
-                f"{what}: {key} is {metadata[key]!r}, but this runtime's contract has {expected}"
-            )
     params = parse_json_key(metadata, KEY_CONTRACT, what)
     if not isinstance(params, dict):
         raise MaplessRuntimeError(
             f"{what}: metadata key {KEY_CONTRACT!r} must hold a JSON object, got "
             f"{type(params).__name__}"
         )
+    # the contract first: a variant mismatch (clearance cap, history) is named as such
     contract.check_matches(params, metadata[KEY_CONTRACT_FINGERPRINT], what)
+    for key, expected in ((KEY_OBS_DIM, contract.obs_dim), (KEY_ACTION_DIM, ACTION_DIM)):
+        if metadata[key] != str(expected):
+            raise MaplessRuntimeError(
+                f"{what}: {key} is {metadata[key]!r}, but this runtime's contract has {expected}"
+            )
 
 
 def check_integrity(model: bytes, metadata: Mapping[str, str], what: str) -> None:
@@ -245,12 +246,13 @@ def _dims(shape: Any) -> list[Any]:
     return list(shape) if isinstance(shape, list | tuple) else []
 
 
-def check_io(session: ort.InferenceSession, what: str) -> None:
-    """Check the graph maps ``obs`` float [batch, 14] to ``action`` float [batch, 2]."""
+def check_io(session: ort.InferenceSession, what: str, obs_dim: int = STATE_DIM) -> None:
+    """Check the graph maps ``obs`` float [batch, obs_dim] (the contract's 14, or 14·k for
+    the history variant) to ``action`` float [batch, 2]."""
     inputs = session.get_inputs()
     outputs = session.get_outputs()
     expected = (
-        f"one input {INPUT_NAME!r} tensor(float) [batch, {STATE_DIM}] and an output "
+        f"one input {INPUT_NAME!r} tensor(float) [batch, {obs_dim}] and an output "
         f"{OUTPUT_NAME!r} tensor(float) [batch, {ACTION_DIM}]"
     )
     got = (
@@ -260,7 +262,7 @@ def check_io(session: ort.InferenceSession, what: str) -> None:
         + ", ".join(f"{o.name!r} {o.type} {_dims(o.shape)}" for o in outputs)
     )
     ok = len(inputs) == 1 and inputs[0].name == INPUT_NAME and inputs[0].type == "tensor(float)"
-    ok = ok and _dims(inputs[0].shape)[1:] == [STATE_DIM] and len(_dims(inputs[0].shape)) == 2
+    ok = ok and _dims(inputs[0].shape)[1:] == [obs_dim] and len(_dims(inputs[0].shape)) == 2
     out = [o for o in outputs if o.name == OUTPUT_NAME]
     ok = ok and len(out) == 1 and out[0].type == "tensor(float)"
     ok = ok and len(_dims(out[0].shape)) == 2 and _dims(out[0].shape)[1] == ACTION_DIM
@@ -287,7 +289,7 @@ class OnnxPolicy:
         path: the file.
         contract: the contract the policy was checked against (equal to the file's).
         metadata: every ``metadata_props`` entry of the file (keys in ``docs/export.md``).
-        obs_dim: state size (14).
+        obs_dim: observation size (the contract's ``obs_dim``: 14, or 14·k with history).
         action_dim: action size (2).
         intra_op_threads: the session's intra-op thread count.
 
@@ -311,7 +313,7 @@ class OnnxPolicy:
         self.path = Path(path)
         self.contract = contract if contract is not None else Contract()
         self.intra_op_threads = intra_op_threads
-        self.obs_dim = STATE_DIM
+        self.obs_dim = self.contract.obs_dim
         self.action_dim = ACTION_DIM
         what = str(self.path)
         model = _read_model_bytes(self.path)
@@ -319,7 +321,7 @@ class OnnxPolicy:
         self.metadata: dict[str, str] = read_metadata(self._session)
         check_metadata(self.metadata, self.contract, what)
         check_integrity(model, self.metadata, what)
-        check_io(self._session, what)
+        check_io(self._session, what, self.obs_dim)
         # One preallocated input and output buffer, bound once, for the single-state path.
         self._obs1: FloatArray = np.zeros((1, self.obs_dim), dtype=np.float32)
         self._action1: FloatArray = np.zeros((1, self.action_dim), dtype=np.float32)

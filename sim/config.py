@@ -6,6 +6,10 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from mapless.runtime.clearance import ClearanceCap
+from mapless.runtime.contract import Contract
+from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.history import check_history
 from mapless.sim.errors import SimError
 from mapless.sim.randomization import Randomization
 from mapless.sim.rewards import REWARDS
@@ -49,6 +53,10 @@ class SimConfig:
         moving_obstacle_speed_mps, moving_obstacle_radius_m: their speed and size.
         substeps: kinematic integration substeps per control period (collision checks).
         control_period_s: None = the contract's (0.2 s, one step per LDS-01 scan).
+        clearance_cap: contract variant: (d_stop_m, d_slow_m) of the clearance safety cap
+            applied to every action (``mapless.runtime.clearance``); None: no cap.
+        history: contract variant: observations are the last ``history`` states stacked,
+            oldest first (``mapless.runtime.history``); 1: the paper's 14-value state.
     """
 
     scenario: str = "paper"
@@ -72,6 +80,8 @@ class SimConfig:
     moving_obstacle_speed_mps: float = 0.2
     moving_obstacle_radius_m: float = 0.15
     substeps: int = 4
+    clearance_cap: tuple[float, float] | None = None
+    history: int = 1
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -94,6 +104,20 @@ class SimConfig:
         object.__setattr__(self, "randomization", Randomization.from_any(self.randomization))
         if self.max_steps is not None and self.max_steps < 1:
             raise SimError(f"max_steps must be >= 1, got {self.max_steps}")
+        try:
+            self.contract_options()
+        except MaplessRuntimeError as exc:
+            raise SimError(str(exc)) from None
+
+    def contract_options(self) -> dict[str, Any]:
+        """The contract variants of this config as ``Contract`` keyword arguments."""
+        out: dict[str, Any] = {}
+        if self.clearance_cap is not None:
+            d_stop, d_slow = self.clearance_cap
+            out["clearance"] = ClearanceCap(d_stop, d_slow)
+        if self.history != 1:
+            out["history"] = check_history(self.history)
+        return out
 
     @property
     def sensor_config(self) -> SensorConfig:
@@ -120,3 +144,14 @@ class SimConfig:
         d["sensor"] = dataclasses.asdict(self.sensor_config)
         d["randomization"] = dataclasses.asdict(self.rand)
         return d
+
+
+def contract_variant_options(contract: Contract) -> dict[str, Any]:
+    """The :class:`SimConfig` options that make the simulator run ``contract``'s variants
+    (clearance cap, history); empty for the default contract."""
+    out: dict[str, Any] = {}
+    if contract.clearance is not None:
+        out["clearance_cap"] = (contract.clearance.d_stop_m, contract.clearance.d_slow_m)
+    if contract.history != 1:
+        out["history"] = contract.history
+    return out

@@ -43,7 +43,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from mapless.runtime.contract import Contract, actions_to_commands
+from mapless.runtime.contract import STATE_DIM, Contract, contract_actions_to_commands
+from mapless.runtime.history import StateHistory
 from mapless.runtime.profiles import load_profile
 from mapless.sim.collisions import Collisions
 from mapless.sim.config import SimConfig
@@ -119,7 +120,7 @@ class BatchSim:
         self.config = config
         self.n = n_envs
         self.robot = load_profile(config.robot)
-        self.contract = Contract.for_profile(self.robot)
+        self.contract = Contract.for_profile(self.robot, **config.contract_options())
         self.sensor = config.sensor_config
         self.spec = self.contract.sector_spec(self.sensor.mount_yaw_rad)
         self.rand = config.rand
@@ -192,6 +193,10 @@ class BatchSim:
         self._all_envs.setflags(write=False)
         #: outcome flags of a step in one compiled kernel (numba present)
         self._compiled_flags = use_numba()
+        #: the history variant's stacked states (None on the default contract)
+        self.history = (
+            StateHistory(n, self.contract.history, STATE_DIM) if self.contract.history > 1 else None
+        )
 
     # ------------------------------------------------------------------ the parts' state
     # (read access under the names BatchSim had before it was split)
@@ -383,7 +388,10 @@ class BatchSim:
         self.sensing.observe(envs, self.scan(envs), reset=True)
         dist = np.hypot(*(self.goal[envs] - self.odom[envs, :2]).T)
         self.distance[envs] = dist
-        return self.observations(envs)
+        obs = self.observations(envs)
+        if self.history is not None:  # a new episode restarts its history
+            return self.history.restart(envs, obs)
+        return obs
 
     # ------------------------------------------------------------------ stepping
 
@@ -397,13 +405,15 @@ class BatchSim:
         a = np.asarray(actions, dtype=np.float64).reshape(self.n, 2)
         n = self.n
         all_envs = self._all_envs
+        # With the clearance-cap variant the contract caps each action using the sectors of
+        # the observation it was chosen from (sensing.sectors), as the robot's controller does.
         if n == 1:
             # the contract's one-action path (equals the batch row exactly)
-            one = actions_to_commands(a[0], self.robot)
+            one = contract_actions_to_commands(a[0], self.sensing.sectors[0], self.contract)
             cmd_action = one.action[None]
             radps = one.wheel_radps[None]
         else:
-            cmd = actions_to_commands(a, self.robot)
+            cmd = contract_actions_to_commands(a, self.sensing.sectors, self.contract)
             cmd_action = cmd.action
             radps = cmd.wheel_radps
         if self.act_queue.shape[1] > 1:
@@ -544,6 +554,8 @@ class BatchSim:
         )
         self.ep_return += reward
         obs = self.observations(all_envs)
+        if self.history is not None:
+            obs = self.history.push(obs)
         info = {
             "episode_outcome": outcome,
             "episode_return": self.ep_return.copy(),

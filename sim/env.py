@@ -17,7 +17,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from mapless.runtime.contract import ACTION_DIM, STATE_DIM
+from mapless.runtime.contract import ACTION_DIM
 from mapless.sim.config import SimConfig
 from mapless.sim.core import BatchSim
 from mapless.sim.errors import SimError
@@ -28,7 +28,7 @@ RENDER_FPS = 5
 
 def _spaces(sim: BatchSim) -> tuple[spaces.Box[np.float32], spaces.Box[np.float32]]:
     low, high = sim.contract.state_bounds()
-    obs = spaces.Box(low=low, high=high, shape=(STATE_DIM,), dtype=np.float32)
+    obs = spaces.Box(low=low, high=high, shape=(sim.contract.obs_dim,), dtype=np.float32)
     act = spaces.Box(low=-1.0, high=1.0, shape=(ACTION_DIM,), dtype=np.float32)
     return obs, act
 

@@ -179,11 +179,13 @@ def test_parity_failure_writes_nothing(tmp_path: Path, monkeypatch: pytest.Monke
     out.write_bytes(b"previous file")
     real = exporter.module_to_onnx
 
-    def perturbed(module: torch.nn.Module, opset: int = exporter.OPSET) -> onnx.ModelProto:
+    def perturbed(
+        module: torch.nn.Module, opset: int = exporter.OPSET, obs_dim: int = STATE_DIM
+    ) -> onnx.ModelProto:
         other = copy.deepcopy(module)
         with torch.no_grad():
             other.obs_normalizer.mean.add_(1e-3)  # a normalizer-statistics bug
-        return real(other, opset)
+        return real(other, opset, obs_dim)
 
     monkeypatch.setattr(exporter, "module_to_onnx", perturbed)
     with pytest.raises(ExportError, match=r"parity check failed: source 'random'") as info:

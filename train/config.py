@@ -52,6 +52,12 @@ class TrainConfig:
         run_dir: where checkpoints, config.json, CSVs and TensorBoard logs go.
         init_from: start from this checkpoint's weights and normalizer (fine-tuning or a
             curriculum; the architecture must match); empty: fresh initialization.
+        clearance_stop_m: contract variant, clearance safety cap: no forward motion at or
+            below this frontal clearance (0 with clearance_slow_m 0: no cap; docs/contract.md).
+        clearance_slow_m: contract variant, clearance safety cap: full forward speed allowed at
+            or above this frontal clearance, linear in between.
+        history: contract variant: observe the last this many states stacked (1: the paper's
+            14-value state; docs/contract.md).
         torch_threads: torch intra-op threads (1 keeps runs bit-reproducible).
         progress: show a tqdm progress bar.
         tensorboard: write TensorBoard scalars.
@@ -75,6 +81,9 @@ class TrainConfig:
     final_eval_map_episodes: int = 20
     run_dir: str = "runs/train"
     init_from: str = ""
+    clearance_stop_m: float = 0.0
+    clearance_slow_m: float = 0.0
+    history: int = 1
     torch_threads: int = 1
     progress: bool = True
     tensorboard: bool = True
@@ -88,6 +97,17 @@ class TrainConfig:
             raise TrainError(f"target_success must be in (0, 1], got {self.target_success}")
         if self.total_steps < 1:
             raise TrainError(f"total_steps must be >= 1, got {self.total_steps}")
+        if self.history < 1:
+            raise TrainError(f"history must be >= 1, got {self.history}")
+
+    def contract_variant(self) -> dict[str, Any]:
+        """The simulator options of the contract variants this run trains under."""
+        out: dict[str, Any] = {}
+        if self.clearance_stop_m or self.clearance_slow_m:
+            out["clearance_cap"] = (self.clearance_stop_m, self.clearance_slow_m)
+        if self.history != 1:
+            out["history"] = self.history
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

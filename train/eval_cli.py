@@ -16,6 +16,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from mapless.runtime.errors import MaplessRuntimeError
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("policy", help="checkpoint (.pt, from mapless train) or ONNX (.onnx)")
@@ -75,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         raise TrainError("--gif needs --failures DIR")
     if args.failures and args.scenario == "toy":
         raise TrainError("--failures draws simulator episodes; the toy env has no pictures")
-    policy, meta = _load(args.policy)
+    policy, meta = _load(args.policy, args)
     seed = heldout_seed() if args.seed is None else args.seed
     report: dict[str, Any]
     # --ray: the episodes (and maps) sharded over Ray tasks; the same numbers as here.
@@ -148,9 +150,11 @@ def _run_follow_path(args: argparse.Namespace) -> int:
 
     if args.map is None or not Path(args.map).is_file():
         raise TrainError("--follow-path needs --map YAML (a map_server map with far goals)")
-    policy, meta = _load(args.policy)
+    policy, meta = _load(args.policy, args)
     seed = 0 if args.seed is None else args.seed
-    env = make_env("map", map_yaml=args.map, reward=args.reward, **MISSION_ENV)
+    env = make_env(
+        "map", map_yaml=args.map, reward=args.reward, **MISSION_ENV, **args.contract_options
+    )
     try:
         report = compare_missions(env, policy, args.episodes, seed, args.lookahead)
     finally:
@@ -176,7 +180,7 @@ def _run_follow_path(args: argparse.Namespace) -> int:
 
 def _sim_options(args: argparse.Namespace) -> dict[str, Any]:
     """Simulator options of the evaluated envs: the reward, and the sensor when given."""
-    options: dict[str, Any] = {"reward": args.reward}
+    options: dict[str, Any] = {"reward": args.reward, **getattr(args, "contract_options", {})}
     if getattr(args, "sensor", None):
         options["sensor"] = args.sensor
     return options
@@ -225,13 +229,40 @@ def _rate_with_ci(r: dict[str, Any], name: str) -> str:
     return f"{rate:6.1%} [{100 * low:4.1f}, {100 * high:5.1f}]"
 
 
-def _load(path: str) -> tuple[Any, dict[str, Any]]:
-    """The policy's act function and its description; every env this command builds runs under
-    the default contract, which the policy must match."""
+def _stored_contract(path: str) -> dict[str, Any]:
+    """The contract parameters stored in a policy file (.onnx metadata or .pt checkpoint);
+    empty when there are none (then the loader says what is wrong with the file)."""
+    try:
+        if Path(path).suffix == ".onnx":
+            from mapless.runtime import onnx_policy as op
+
+            session = op.create_session(Path(path).read_bytes(), path)
+            params = json.loads(op.read_metadata(session)[op.KEY_CONTRACT])
+        else:
+            from mapless.train.checkpoint import read_checkpoint
+
+            params = read_checkpoint(path).get("contract")
+    except Exception:  # load_policy below reports the problem
+        return {}
+    return params if isinstance(params, dict) else {}
+
+
+def _load(path: str, args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
+    """The policy's act function and its description. Every env this command builds runs
+    under the default contract with the policy's own contract variants (clearance cap,
+    history; docs/contract.md), which are set as ``args.contract_options``."""
     from mapless.runtime.contract import Contract
     from mapless.runtime.policy_loader import load_policy
+    from mapless.runtime.variants import variant_of
+    from mapless.sim.config import contract_variant_options
 
-    loaded = load_policy(path, Contract())
+    try:
+        variant = variant_of(_stored_contract(path))
+    except MaplessRuntimeError:
+        variant = {}  # load_policy names the difference
+    contract = Contract(**variant)
+    args.contract_options = contract_variant_options(contract)
+    loaded = load_policy(path, contract)
     describe = getattr(loaded, "describe", None)
     meta: dict[str, Any] = {
         "kind": "onnx" if Path(path).suffix == ".onnx" else "checkpoint",

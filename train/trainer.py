@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mapless.runtime.contract import Contract
 from mapless.sim.outcomes import Outcome
 from mapless.train.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
 from mapless.train.config import TrainConfig
@@ -108,7 +109,11 @@ def _env_kwargs(config: TrainConfig, training: bool = True) -> dict[str, Any]:
     """Simulator options of the training (or test) envs."""
     if config.scenario == "toy":
         return {}
-    kwargs: dict[str, Any] = {"reward": config.reward, "sensor": config.sensor}
+    kwargs: dict[str, Any] = {
+        "reward": config.reward,
+        "sensor": config.sensor,
+        **config.contract_variant(),
+    }
     if training and config.domain_randomization:
         kwargs["randomization"] = "training"
     if training and config.sim_workers > 1:
@@ -138,6 +143,8 @@ class Trainer:
             raise TrainError(
                 f"env has {self.env.num_envs} sub-envs, config.ppo.num_envs is {ppo.num_envs}"
             )
+        #: the contract the envs run (its variants included); None for the toy env
+        self.contract: Contract | None = getattr(self.env, "contract", None)
         obs_shape = self.env.single_observation_space.shape
         act_shape = self.env.single_action_space.shape
         if obs_shape is None or act_shape is None or len(obs_shape) != 1 or len(act_shape) != 1:
@@ -190,11 +197,12 @@ class Trainer:
             self.optimizer,
             config=self.config.to_dict(),
             global_step=self.progress.global_step,
+            contract=self.contract,
             extra=self._extra(),
         )
 
     def _init_from(self, path: Path) -> None:
-        model, _ = load_checkpoint(path)
+        model, _ = load_checkpoint(path, contract=self.contract)
         if model.config != self.config.model:
             raise TrainError(
                 f"--init-from {path}: its model {model.config} differs from this run's "
@@ -209,7 +217,7 @@ class Trainer:
         if not path.exists():
             log.info("no %s to resume from; starting a new run", path)
             return
-        model, checkpoint = load_checkpoint(path)
+        model, checkpoint = load_checkpoint(path, contract=self.contract)
         saved = TrainConfig.from_dict(checkpoint["config"])
         if saved.model != self.config.model or saved.ppo.num_envs != self.config.ppo.num_envs:
             raise TrainError(
@@ -419,7 +427,7 @@ class Trainer:
         """Held-out evaluation of the best policy; written to ``final_eval.json``."""
         from mapless.train.evaluate import heldout_evaluation
 
-        model, _ = load_checkpoint(self.run_dir / BEST)
+        model, _ = load_checkpoint(self.run_dir / BEST, contract=self.contract)
         report = heldout_evaluation(
             torch_policy(model),
             self.config.scenario,

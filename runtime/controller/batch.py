@@ -79,7 +79,8 @@ class BatchResult:
         sectors = np.full((n, N_SECTORS), np.nan, dtype=np.float32)
         blind = np.zeros((n, N_SECTORS), dtype=np.bool_)
         scan_fault = np.zeros(n, dtype=np.bool_)
-        obs = np.full((n, STATE_DIM), np.nan, dtype=np.float32)
+        width = next((s.obs.size for s in steps if s.obs is not None), STATE_DIM)
+        obs = np.full((n, width), np.nan, dtype=np.float32)
         raw = np.full((n, ACTION_DIM), np.nan, dtype=np.float32)
         for i, s in enumerate(steps):
             if s.sectors is not None:
@@ -201,7 +202,8 @@ def on_scan_batch(
     against the contract's command conversion of the whole batch; after a wrong
     prediction the rest of the batch is redone step by step. The policy must therefore be
     deterministic, as ONNX policies are. Shutdown, ``expected_frame``, the acceleration
-    limiter and scans the contract refuses go through :meth:`on_scan` one by one.
+    limiter, the contract variants (clearance cap, history) and scans the contract refuses go
+    through :meth:`on_scan` one by one.
 
     Args:
         ranges: (N, beams) ranges of N scans sharing the angle and range fields.
@@ -245,6 +247,7 @@ def on_scan_batch(
         or ctrl._shutdown
         or ctrl.config.expected_frame
         or ctrl.config.accel_limit
+        or ctrl.contract.is_variant  # clearance cap, history: one by one (docs/contract.md)
         or r.ndim != 2
         or r.shape[0] != n
         or r.dtype.kind not in "iuf"

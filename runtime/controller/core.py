@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mapless.runtime.contract import (
+    STATE_DIM,
     Scan,
     SectorLayout,
     Sectors,
@@ -34,6 +35,7 @@ from mapless.runtime.contract import (
     command_from_pair,
     compute_sectors,
     reading_limits,
+    sanitize_pair,
     sector_layout,
     sectors_one_scan,
     zero_command,
@@ -53,6 +55,7 @@ from mapless.runtime.controller.types import (
     StepResult,
 )
 from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.history import OneHistory
 
 logger = logging.getLogger(__name__)
 
@@ -117,6 +120,11 @@ class Controller:
         self.rate_warning: str | None = None
         self._shutdown = False
         self.last_result: StepResult | None = None
+        # contract variants (docs/contract.md): None on the default contract
+        self._cap = self.contract.clearance
+        self._history = (
+            OneHistory(self.contract.history, STATE_DIM) if self.contract.history > 1 else None
+        )
 
     # ------------------------------------------------------------------ inputs
 
@@ -133,6 +141,8 @@ class Controller:
             self.goal_error = invalid_detail(f"goal {bad}", value)
             logger.error("refusing goal: %s; commanding zero until a valid goal", self.goal_error)
             return
+        if self._history is not None and self.goal != (gx, gy):
+            self._history.restart()
         self.goal = (gx, gy)
         self.goal_error = None
         logger.info("goal set to (%.3f, %.3f)", gx, gy)
@@ -191,6 +201,8 @@ class Controller:
         if command is None:
             command = self._zero
             self.prev_action = np.zeros(2, dtype=np.float64)
+            if self._history is not None:
+                self._history.restart()
         result = StepResult(command, state, fault, detail, stamp_s, **extra)
         self.last_result = result
         return result
@@ -341,6 +353,8 @@ class Controller:
             return self._result(state, fault, detail, stamp_s, **extra)
         assert pose is not None and goal is not None
         obs = build_state(sectors.distances, pose, goal, self.prev_action, self.contract)
+        if self._history is not None:
+            obs = self._history.observe(obs)
         t0 = time.perf_counter()
         try:
             out = self.policy.act(obs)
@@ -369,8 +383,10 @@ class Controller:
                 goal_distance_m=goal_distance,
                 inference_s=inference_s,
             )
+        if self._cap is not None:  # the contract's clearance cap, on this scan's sectors
+            pair = list(self._cap.apply_pair(*sanitize_pair(pair), sectors.distances))
         if self.config.accel_limit:
-            action = self._limit_acceleration(raw.astype(np.float64), stamp_s)
+            action = self._limit_acceleration(np.array(pair, dtype=np.float64), stamp_s)
             command = actions_to_commands(action, self.robot)
         else:  # = actions_to_commands(raw.astype(np.float64)), without the array round trip
             command = command_from_pair(pair[0], pair[1], self.robot)

@@ -75,6 +75,7 @@ from mapless.runtime.ros.messages import (
     status_json,
 )
 from mapless.runtime.ros.params import GOAL_PARAMS, PARAMETERS, check_goal_value
+from mapless.runtime.variants import contract_variant
 
 logger = logging.getLogger(__name__)
 
@@ -170,6 +171,9 @@ class MaplessCore:
             max_range_m=float(p["max_range"]),
             goal_distance_scale_m=float(p["goal_distance_scale"]),
             control_period_s=float(p["control_period"]),
+            **contract_variant(
+                float(p["clearance_stop"]), float(p["clearance_slow"]), int(p["history"])
+            ),
         )
         reliable = QoSProfile(  # type: ignore[no-untyped-call]
             depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST

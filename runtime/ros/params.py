@@ -79,6 +79,27 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         (0.005, 10.0),
     ),
     ParamSpec(
+        "clearance_stop",
+        0.0,
+        "contract variant: clearance safety cap, no forward motion at or below this frontal "
+        "clearance (m); 0 with clearance_slow 0: no cap; must match the policy",
+        (0.0, 10.0),
+    ),
+    ParamSpec(
+        "clearance_slow",
+        0.0,
+        "contract variant: clearance safety cap, full forward speed at or above this frontal "
+        "clearance (m); must match the policy",
+        (0.0, 10.0),
+    ),
+    ParamSpec(
+        "history",
+        1,
+        "contract variant: the policy observes the last this many states stacked (1: the "
+        "paper's 14-value state); must match the policy",
+        (1, 64),
+    ),
+    ParamSpec(
         "mount_yaw",
         _CONTROLLER.mount_yaw_rad,
         "yaw of the LiDAR frame in the robot base frame (rad, counter-clockwise positive)",

@@ -87,12 +87,16 @@ def evaluate_shard(
     episodes from ``seed`` in batches of ``num_envs``."""
     from mapless.runtime.contract import Contract
     from mapless.runtime.policy_loader import load_policy
+    from mapless.runtime.variants import contract_variant
     from mapless.train.envs import make_vec_env
     from mapless.train.evaluate import run_episodes
 
     with tempfile.TemporaryDirectory(prefix="mapless-eval-") as tmp:
         policy_file.write(Path(tmp))
-        policy = load_policy(Path(tmp) / policy_name, Contract()).act  # as mapless eval
+        # as mapless eval: the default contract with the envs' variants (docs/contract.md)
+        variant = contract_variant(*(kwargs.get("clearance_cap") or (0.0, 0.0)))
+        variant.update(contract_variant(history=int(kwargs.get("history", 1))))
+        policy = load_policy(Path(tmp) / policy_name, Contract(**variant)).act
         if map_file is not None:
             map_file.write(Path(tmp))
             kwargs = {**kwargs, "map_yaml": str(Path(tmp) / Path(kwargs["map_yaml"]).name)}
