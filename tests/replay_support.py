@@ -31,29 +31,36 @@ from mapless.runtime.onnx_policy import (
 )
 
 
-def write_tiny_policy(path: Path, contract: Contract | None = None) -> Path:
+def write_tiny_policy(path: Path, contract: Contract | None = None, forward: float = 0.0) -> Path:
     """A 14→2 linear+tanh ONNX policy with mapless metadata: steers toward the goal.
 
     left = tanh(0.8·cos β − 1.2·sin β − 0.6·front), right = tanh(0.8·cos β + 1.2·sin β +
     0.6·front) where β is the goal bearing and ``front`` the middle sector's closeness: turns
-    toward the goal, and left when something is ahead.
+    toward the goal, and left when something is ahead. Under a history contract (obs 14·k)
+    the weights read the newest state and, with half the weight, the oldest one. ``forward``
+    is added to both wheels' bias (a policy that drives forward more).
     """
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
     contract = contract or Contract()
-    w = np.zeros((14, 2), dtype=np.float32)
-    w[11] = [-1.2, 1.2]  # sin(bearing): goal to the left -> right wheel faster
-    w[12] = [0.8, 0.8]  # cos(bearing): goal ahead -> forward
-    w[4] = [0.6, -0.6]  # middle sector distance (normalized): far -> no turn
-    b = np.array([-0.6, 0.6], dtype=np.float32)
+    newest = np.zeros((14, 2), dtype=np.float32)
+    newest[11] = [-1.2, 1.2]  # sin(bearing): goal to the left -> right wheel faster
+    newest[12] = [0.8, 0.8]  # cos(bearing): goal ahead -> forward
+    newest[4] = [0.6, -0.6]  # middle sector distance (normalized): far -> no turn
+    obs_dim = contract.obs_dim
+    w = np.zeros((obs_dim, 2), dtype=np.float32)
+    w[obs_dim - 14 :] = newest
+    if obs_dim > 14:
+        w[:14] += 0.5 * newest
+    b = np.array([-0.6 + forward, 0.6 + forward], dtype=np.float32)
     graph = helper.make_graph(
         [
             helper.make_node("Gemm", ["obs", "W", "b"], ["z"]),
             helper.make_node("Tanh", ["z"], ["action"]),
         ],
         "tiny_policy",
-        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", 14])],
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", obs_dim])],
         [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["batch", 2])],
         [numpy_helper.from_array(w, "W"), numpy_helper.from_array(b, "b")],
     )
@@ -65,7 +72,7 @@ def write_tiny_policy(path: Path, contract: Contract | None = None) -> Path:
         KEY_CONTRACT_VERSION: contract.to_dict()["contract_version"],
         KEY_CONTRACT_FINGERPRINT: contract.fingerprint,
         KEY_CONTRACT: json.dumps(contract.to_dict(), sort_keys=True),
-        KEY_OBS_DIM: "14",
+        KEY_OBS_DIM: str(obs_dim),
         KEY_ACTION_DIM: "2",
         KEY_ARCHITECTURE: "test-linear",
     }

@@ -88,7 +88,8 @@ class StepTable:
         c["sectors"][rows] = batch.sectors
         c["blind"][rows] = batch.blind
         c["scan_fault"][rows] = batch.scan_fault
-        c["obs"][rows] = batch.obs
+        # the current state (a history policy's newest slot, docs/contract.md)
+        c["obs"][rows] = batch.obs[:, -len(STATE_LAYOUT) :]
         c["raw_action"][rows] = batch.raw_action
         cmd = batch.command
         c["action"][rows] = cmd.action
