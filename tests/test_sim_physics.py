@@ -106,7 +106,10 @@ def test_raycaster_matches_brute_force(
     proj = (bx - x) * d[:, 0] + (by - y) * d[:, 1]
     perp2 = (bx - x) ** 2 + (by - y) ** 2 - proj**2
     hit = (perp2 <= 0.04) & (proj > 0)
-    grazing |= (np.abs(perp2 - 0.04) < 1e-9) & (proj > 0)
+    # float32 beam directions (angle error ~6e-8 rad) move perp2 by ~1e-8, and the half chord
+    # sqrt(0.04 - perp2) amplifies that beyond the tolerance when it is under 1 cm (a
+    # hypothesis-found beam: half chord 2.2 mm, error 2.5e-6 m): near-tangent, not compared.
+    grazing |= (np.abs(perp2 - 0.04) < 1e-4) & (proj > 0)
     best = np.where(hit, np.minimum(best, proj - np.sqrt(np.maximum(0.04 - perp2, 0))), best)
     inside_box = False
     from mapless.sim.layout import points_in_polygons
