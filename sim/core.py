@@ -194,6 +194,7 @@ class BatchSim:
         self._all_envs.setflags(write=False)
         #: outcome flags of a step in one compiled kernel (numba present)
         self._compiled_flags = use_numba()
+        self._flags_kernel = flags_kernel() if self._compiled_flags else None
         self._episode_randomized = any(getattr(r, name) for name in _EPISODE_OPTIONS)
 
     # ------------------------------------------------------------------ the parts' state
@@ -488,7 +489,8 @@ class BatchSim:
             geo.footprints,
             geo.footprint_radius,
         )
-        self.wheels[collided] = 0.0
+        if collided.any():
+            self.wheels[collided] = 0.0
         self.pose = final_pose
         self.odom = final_odom
         self.prev_action = cmd_action.copy()
@@ -514,7 +516,7 @@ class BatchSim:
             timed_out = np.empty(n, dtype=bool)
             done = np.empty(n, dtype=bool)
             outcome = np.empty(n, dtype=np.int64)
-            flags_kernel()(
+            self._flags_kernel(
                 self.goal, self.odom, self.steps, self.max_steps,
                 float(self.config.goal_tolerance_m), collided, distance, reached, timed_out,
                 done, outcome,
@@ -541,7 +543,7 @@ class BatchSim:
                 timed_out=timed_out,
                 steps=self.steps,
                 max_steps=self.max_steps,
-                min_range=self.sensing.sectors.min(axis=1).astype(np.float64),
+                min_range=np.minimum.reduce(self.sensing.sectors, axis=1, dtype=np.float64),
                 step_length=self.step_length,
             )
         )

@@ -36,6 +36,9 @@ def _spaces(sim: BatchSim) -> tuple[spaces.Box[np.float32], spaces.Box[np.float3
 def _scalar_info(info: dict[str, Any], i: int) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in info.items():
+        if type(v) is np.ndarray and v.dtype != object:
+            out[k] = v.item(i)  # the Python scalar, as v[i].item()
+            continue
         item = v[i]
         out[k] = item.item() if isinstance(item, np.generic) else item
     return out

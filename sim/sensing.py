@@ -21,8 +21,10 @@ from mapless.runtime.contract import (
     build_state,
     build_states,
     compute_sectors_batch,
+    reading_limits,
     sector_layout,
     sectors_from_ranges,
+    sectors_one_scan,
 )
 from mapless.sim.kernels import scan_compiled, use_numba
 from mapless.sim.noise import StepNoise
@@ -87,6 +89,8 @@ class Sensing:
         )
         #: numba: sensor pose, raycast and range limit in one compiled kernel
         self.compiled = use_numba()
+        #: the float32 reading limits of the contract's per-scan path, computed once
+        self._limits = reading_limits(s.range_min_m, s.range_max_m, spec.max_range_m)
         self._cos_sin = _beam_cos_sin(s.n_beams, s.angle_increment_rad)
 
     def scan(self, pose: F64, segs: F64, circs: F64, envs: I64) -> F32:
@@ -164,14 +168,15 @@ class Sensing:
         s = self.sensor
         if envs.size == 1:
             # one scan: the contract's per-scan path (what compute_sectors runs; it equals
-            # the batch row exactly, tests/test_contract_properties.py)
-            one = sectors_from_ranges(
-                observed[0],
-                self.layout,
-                s.range_min_m,
-                s.range_max_m,
-                self.spec.max_range_m,
-            )
+            # the batch row exactly, tests/test_contract_properties.py), with the limits of
+            # reading_limits computed once (sectors_one_scan, as the controller does)
+            row = observed[0]
+            if self.layout.order.size and row.dtype == np.float32:
+                one = sectors_one_scan(row, self.layout, *self._limits)
+            else:
+                one = sectors_from_ranges(
+                    row, self.layout, s.range_min_m, s.range_max_m, self.spec.max_range_m
+                )
             self.sectors[int(envs[0])] = one.distances
             return
         sec = compute_sectors_batch(
