@@ -194,7 +194,7 @@ class BatchSim:
         self._all_envs.setflags(write=False)
         #: outcome flags of a step in one compiled kernel (numba present)
         self._compiled_flags = use_numba()
-        self._flags_kernel = flags_kernel() if self._compiled_flags else None
+        self._flags_kernel: Any = flags_kernel() if self._compiled_flags else None
         self._episode_randomized = any(getattr(r, name) for name in _EPISODE_OPTIONS)
 
     # ------------------------------------------------------------------ the parts' state
@@ -510,7 +510,7 @@ class BatchSim:
         all_envs = self._all_envs
         self.sensing.observe(all_envs, self.scan(all_envs), reset=False)
         prev_distance = self.distance.copy()
-        if self._compiled_flags:
+        if self._flags_kernel is not None:
             distance = np.empty(n)
             reached = np.empty(n, dtype=bool)
             timed_out = np.empty(n, dtype=bool)
