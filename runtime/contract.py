@@ -15,13 +15,16 @@ import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol, cast
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
+from mapless.runtime.clearance import ClearanceCap
 from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.history import check_history
 from mapless.runtime.profiles import DEFAULT_PROFILE, RobotProfile, load_profile
+from mapless.runtime.variants import variant_of
 
 CONTRACT_VERSION = "1.0"
 N_SECTORS = 9
@@ -474,6 +477,65 @@ def _sectors_one(
     return Sectors(out, blind, fault)
 
 
+def padded_sector_index(layout: SectorLayout) -> npt.NDArray[np.intp] | None:
+    """The beam indices of each sector as one (9, K) matrix, K = the largest sector's beam
+    count; a shorter sector repeats its first beam (a minimum does not change when a value
+    is repeated). None when a sector has no beam (such a geometry is a fault anyway)."""
+    if not bool(layout.covered.all()):
+        return None
+    counts = np.diff(np.append(layout.starts, layout.order.size))
+    width = int(counts.max())
+    index = np.empty((N_SECTORS, width), dtype=np.intp)
+    for k, (start, count) in enumerate(zip(layout.starts.tolist(), counts.tolist(), strict=True)):
+        beams = layout.order[start : start + count]
+        index[k, :count] = beams
+        index[k, count:] = beams[0]
+    index.setflags(write=False)
+    return index
+
+
+class OneScanSectors:
+    """:func:`sectors_from_ranges` for one float32 scan of one geometry, as the controller's
+    per-scan step runs it: the beam -> sector index matrix is built once per geometry and
+    every intermediate array is preallocated, so one call allocates only its result.
+
+    The same numbers as :func:`sectors_from_ranges` (a minimum is exact, so not merely close):
+    a finite reading outside [lo, hi] becomes NaN, which ``np.fmin`` skips; ±inf are kept,
+    and raising each sector's minimum to min(lo, max_range) turns a -inf ("too close") into
+    that value while leaving valid readings (>= lo) alone; a sector whose minimum is still
+    NaN has no reading (blind), and ``np.fmin`` with max_range caps the rest and fills the
+    blind sectors with max_range. ``tests/test_contract_properties.py`` checks it against
+    the general path. Not thread-safe (shared scratch buffers): one per controller.
+    """
+
+    def __init__(
+        self, index: npt.NDArray[np.intp], lo: np.float32, hi: np.float32, max_r: np.float32
+    ) -> None:
+        self.index = index
+        self.lo, self.hi, self.max_r = lo, hi, max_r
+        self.too_close = lo if lo < max_r else max_r
+        self._bad = np.empty(index.shape, dtype=np.bool_)
+        self._tmp = np.empty(index.shape, dtype=np.bool_)
+
+    def __call__(self, r: npt.NDArray[np.float32]) -> Sectors:
+        # Each line is one numpy call of ~0.5-2 µs on a slow core; the choices (fancy
+        # indexing over take(out=), boolean setitem over copyto(where=), count_nonzero over
+        # all()) are the cheapest measured ones (docs/benchmarks.md, "The per-scan step").
+        bad, tmp = self._bad, self._tmp
+        g = r[self.index]  # (9, K): a fresh copy, cheaper than take(out=) into a buffer
+        np.less(g, self.lo, out=bad)  # NaN compares False: np.fmin skips it anyway
+        np.greater(g, self.hi, out=tmp)
+        np.logical_or(bad, tmp, out=bad)
+        np.isfinite(g, out=tmp)
+        np.logical_and(bad, tmp, out=bad)  # finite and out of range: not a reading
+        g[bad] = np.nan
+        out = np.fmin.reduce(g, 1)
+        np.maximum(out, self.too_close, out=out)  # -inf -> min(lo, max_r); NaN stays NaN
+        blind = np.isnan(out)
+        np.fmin(out, self.max_r, out=out)
+        return Sectors(out, blind, bool(np.count_nonzero(blind) == N_SECTORS))
+
+
 def check_range_limits(range_min: float, range_max: float) -> None:
     """Refuse non-finite range limits: a scan with them cannot say which reading is valid.
 
@@ -562,18 +624,43 @@ class Contract:
         goal_distance_scale_m: goal distance is divided by this and clipped to [0, 1].
         control_period_s: one policy step per scan at this period (5 Hz = TurtleBot3 LDS-01).
         robot: the differential-drive profile actions are converted with.
+        clearance: opt-in variant: the clearance safety cap applied to every action before it
+            becomes a command (:mod:`mapless.runtime.clearance`); None (default): no cap.
+        history: opt-in variant: the observation is the last ``history`` states stacked,
+            oldest first (:mod:`mapless.runtime.history`); 1 (default): the paper's state.
+
+    The two variants enter :meth:`to_dict` (and so the fingerprint) only when they are on:
+    the default contract's parameters and fingerprint are those of the paper's 14-value state.
     """
 
     max_range_m: float = 3.5
     goal_distance_scale_m: float = 5.0
     control_period_s: float = 0.2
     robot: RobotProfile = field(default_factory=lambda: load_profile(DEFAULT_PROFILE))
+    clearance: ClearanceCap | None = None
+    history: int = 1
 
     def __post_init__(self) -> None:
         for name in ("max_range_m", "goal_distance_scale_m", "control_period_s"):
             value = getattr(self, name)
             if finite_float(value, f"contract {name}") <= 0:
                 raise MaplessRuntimeError(f"contract {name} must be finite and > 0, got {value!r}")
+        if self.clearance is not None and not isinstance(self.clearance, ClearanceCap):
+            raise MaplessRuntimeError(
+                "contract clearance must be a ClearanceCap or None, got "
+                f"{type(self.clearance).__name__} {self.clearance!r}"
+            )
+        object.__setattr__(self, "history", check_history(self.history))
+
+    @property
+    def obs_dim(self) -> int:
+        """Size of the policy's observation: 14, or 14·history for the memory variant."""
+        return STATE_DIM * self.history
+
+    @property
+    def is_variant(self) -> bool:
+        """True when an opt-in variant (clearance cap or history) is on."""
+        return self.clearance is not None or self.history != 1
 
     @classmethod
     def for_profile(cls, profile: str | RobotProfile, **kwargs: Any) -> Contract:
@@ -601,7 +688,21 @@ class Contract:
                 k: (_round(float(v)) if isinstance(v, int | float) else v)
                 for k, v in self.robot.to_dict().items()
             },
+            **self._variant_dict(),
         }
+
+    def _variant_dict(self) -> dict[str, Any]:
+        """The variants' fingerprinted parameters (read back by ``variants.variant_of``)."""
+        out: dict[str, Any] = {}
+        if self.clearance is not None:
+            out["clearance_cap"] = self.clearance.to_dict()
+        if self.history != 1:
+            out["history"] = self.history
+            out["observation"] = (
+                f"the last {self.history} states stacked, oldest first ({self.obs_dim} values); "
+                "restarted (every slot = the current state) at reset, new goal or zero command"
+            )
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Contract:
@@ -617,6 +718,7 @@ class Contract:
             goal_distance_scale_m=float(data["goal_distance_scale_m"]),
             control_period_s=float(data["control_period_s"]),
             robot=RobotProfile.from_dict(dict(data["robot"])),
+            **variant_of(data),
         )
 
     @functools.cached_property
@@ -658,6 +760,8 @@ class Contract:
         low = np.zeros(STATE_DIM, dtype=np.float32)
         high = np.ones(STATE_DIM, dtype=np.float32)
         low[N_SECTORS + 1 :] = -1.0
+        if self.history != 1:
+            return np.tile(low, self.history), np.tile(high, self.history)
         return low, high
 
 
@@ -786,21 +890,44 @@ def build_state(
     if len(sector_values) != N_SECTORS:
         shape = (1, len(sector_values))  # as build_states sees it
         raise MaplessRuntimeError(f"sectors must be (N, {N_SECTORS}), got shape {shape}")
+    return state_from_floats(sector_values, x, y, yaw, gx, gy, prev[0], prev[1], contract)
+
+
+def state_from_floats(
+    sector_values: list[float],
+    x: float,
+    y: float,
+    yaw: float,
+    gx: float,
+    gy: float,
+    prev_left: float,
+    prev_right: float,
+    contract: Contract,
+    distance: float | None = None,
+) -> FloatArray:
+    """:func:`build_state` from Python floats (9 sector distances, pose, goal, previous
+    action): the controller's per-scan call, which already holds them as floats.
+
+    Args:
+        distance: ``float(np.hypot(gx - x, gy - y))`` if the caller computed it already.
+    """
     dx = gx - x
     dy = gy - y
-    distance = float(np.hypot(dx, dy))
+    if distance is None:
+        distance = float(np.hypot(dx, dy))
     # wrap_angle(arctan2 − yaw): Python's float % has numpy's mod semantics (sign of divisor).
     bearing = (float(np.arctan2(dy, dx)) - yaw + math.pi) % (2.0 * math.pi) - math.pi
     max_range = contract.max_range_m
-    # np.clip(x, 0, 1) as a conditional expression (NaN stays NaN), much cheaper per call
-    values = [
-        0.0 if v < 0.0 else 1.0 if v > 1.0 else v for v in (r / max_range for r in sector_values)
-    ]
+    values = []
+    for r in sector_values:  # np.clip(r / max_range, 0, 1); NaN stays NaN
+        v = r / max_range
+        values.append(0.0 if v < 0.0 else 1.0 if v > 1.0 else v)
     d = distance / contract.goal_distance_scale_m
     values.append(0.0 if d < 0.0 else 1.0 if d > 1.0 else d)
     values.append(float(np.sin(bearing)))
     values.append(float(np.cos(bearing)))
-    values.extend(_sanitize_one(v) for v in prev)  # nan_to_num then clip to [-1, 1]
+    values.append(_sanitize_one(prev_left))  # nan_to_num then clip to [-1, 1]
+    values.append(_sanitize_one(prev_right))
     # Every entry is NaN or within [-1, 1], so the sum is finite exactly when all entries are.
     if not math.isfinite(math.fsum(values)):
         raise MaplessRuntimeError(
@@ -857,9 +984,17 @@ def _sanitize_one(value: float) -> float:
     return 0.0 if value != value else -1.0 if value < -1.0 else 1.0 if value > 1.0 else value
 
 
+def sanitize_pair(pair: Sequence[float]) -> tuple[float, float]:
+    """:func:`sanitize_actions` for one (left, right) pair of Python floats."""
+    return _sanitize_one(pair[0]), _sanitize_one(pair[1])
+
+
 def _clip_one(value: float, limit: float) -> float:
     """np.clip(value, -limit, limit) for one non-NaN Python float."""
     return -limit if value < -limit else limit if value > limit else value
+
+
+_new = object.__new__
 
 
 def command_from_pair(left: float, right: float, robot: RobotProfile) -> WheelCommands:
@@ -884,14 +1019,20 @@ def _command_one(left: float, right: float, robot: RobotProfile) -> WheelCommand
     half = 0.5 * w * separation
     wl = _clip_one(v - half, max_wheel)
     wr = _clip_one(v + half, max_wheel)
-    return WheelCommands(
-        action=np.array([wl / max_wheel, wr / max_wheel]),
-        wheel_mps=np.array([wl, wr]),
-        wheel_radps=np.array([wl / robot.wheel_radius_m, wr / robot.wheel_radius_m]),
+    radius = robot.wheel_radius_m
+    rows = np.array([[wl / max_wheel, wr / max_wheel], [wl, wr], [wl / radius, wr / radius]])
+    # One array and three row views instead of three arrays, and the frozen dataclass filled
+    # in one dict update: this runs every scan (docs/benchmarks.md, "The per-scan step").
+    command: WheelCommands = _new(WheelCommands)
+    command.__dict__.update(
+        action=rows[0],
+        wheel_mps=rows[1],
+        wheel_radps=rows[2],
         # numpy scalars, exactly what the array code gives for one action
-        linear_x=cast("npt.NDArray[np.float64]", np.float64(0.5 * (wl + wr))),
-        angular_z=cast("npt.NDArray[np.float64]", np.float64((wr - wl) / separation)),
+        linear_x=np.float64(0.5 * (wl + wr)),
+        angular_z=np.float64((wr - wl) / separation),
     )
+    return command
 
 
 def actions_to_commands(actions: npt.ArrayLike, robot: RobotProfile) -> WheelCommands:
@@ -961,8 +1102,27 @@ def contract_summary(contract: Contract) -> dict[str, Any]:
         "robot": contract.robot.name,
         "max_range_m": contract.max_range_m,
         "control_period_s": contract.control_period_s,
-        "state_dim": STATE_DIM,
+        "state_dim": contract.obs_dim,
     }
+
+
+def contract_actions_to_commands(
+    actions: npt.ArrayLike, sectors_m: npt.ArrayLike, contract: Contract
+) -> WheelCommands:
+    """The contract's command path: sanitize, the clearance cap (when the contract has one,
+    using the sectors (..., 9) in metres of the scan the policy saw), then
+    :func:`actions_to_commands`. Without a cap it is :func:`actions_to_commands`."""
+    cap = contract.clearance
+    if cap is None:
+        return actions_to_commands(actions, contract.robot)
+    raw = _actions_array(actions)
+    if raw.shape == (ACTION_DIM,):
+        left, right = raw.tolist()
+        sectors = np.asarray(sectors_m).reshape(N_SECTORS)
+        pair = cap.apply_pair(_sanitize_one(left), _sanitize_one(right), sectors)
+        return _command_one(*pair, contract.robot)
+    capped = cap.apply(sanitize_actions(raw), sectors_m)
+    return actions_to_commands(capped, contract.robot)
 
 
 __all__ = [
@@ -973,6 +1133,7 @@ __all__ = [
     "STATE_LAYOUT",
     "Contract",
     "LaserScanLike",
+    "OneScanSectors",
     "Scan",
     "SectorLayout",
     "SectorSpec",
@@ -988,16 +1149,20 @@ __all__ = [
     "command_from_pair",
     "compute_sectors",
     "compute_sectors_batch",
+    "contract_actions_to_commands",
     "contract_summary",
     "fingerprint_of",
     "finite_float",
     "goal_in_robot_frame",
+    "padded_sector_index",
     "reading_limits",
     "sanitize_actions",
+    "sanitize_pair",
     "scan_to_sectors",
     "sector_layout",
     "sectors_from_ranges",
     "sectors_one_scan",
+    "state_from_floats",
     "wheel_radps_to_actions",
     "wrap_angle",
     "zero_command",
