@@ -195,6 +195,7 @@ class BatchSim:
         self._all_envs.setflags(write=False)
         #: outcome flags of a step in one compiled kernel (numba present)
         self._compiled_flags = use_numba()
+        self._flags_kernel: Any = flags_kernel() if self._compiled_flags else None
         self._episode_randomized = any(getattr(r, name) for name in _EPISODE_OPTIONS)
         #: the history variant's stacked states (None on the default contract)
         self.history = (
@@ -498,7 +499,8 @@ class BatchSim:
             geo.footprints,
             geo.footprint_radius,
         )
-        self.wheels[collided] = 0.0
+        if collided.any():
+            self.wheels[collided] = 0.0
         self.pose = final_pose
         self.odom = final_odom
         self.prev_action = cmd_action.copy()
@@ -518,13 +520,13 @@ class BatchSim:
         all_envs = self._all_envs
         self.sensing.observe(all_envs, self.scan(all_envs), reset=False)
         prev_distance = self.distance.copy()
-        if self._compiled_flags:
+        if self._flags_kernel is not None:
             distance = np.empty(n)
             reached = np.empty(n, dtype=bool)
             timed_out = np.empty(n, dtype=bool)
             done = np.empty(n, dtype=bool)
             outcome = np.empty(n, dtype=np.int64)
-            flags_kernel()(
+            self._flags_kernel(
                 self.goal, self.odom, self.steps, self.max_steps,
                 float(self.config.goal_tolerance_m), collided, distance, reached, timed_out,
                 done, outcome,
@@ -551,7 +553,7 @@ class BatchSim:
                 timed_out=timed_out,
                 steps=self.steps,
                 max_steps=self.max_steps,
-                min_range=self.sensing.sectors.min(axis=1).astype(np.float64),
+                min_range=np.minimum.reduce(self.sensing.sectors, axis=1, dtype=np.float64),
                 step_length=self.step_length,
             )
         )
