@@ -48,12 +48,13 @@ from mapless.runtime.profiles import load_profile
 from mapless.sim.collisions import Collisions
 from mapless.sim.config import SimConfig
 from mapless.sim.errors import SimError
+from mapless.sim.geodesic import GoalField, distance_at, goal_field
 from mapless.sim.kernels import flags_kernel, use_numba
 from mapless.sim.layout import Layout
 from mapless.sim.motion import Motion, integrate, integrate_substeps
 from mapless.sim.noise import StepNoise, normal, uniform
 from mapless.sim.outcomes import Outcome
-from mapless.sim.rewards import RewardInputs, get_reward
+from mapless.sim.rewards import GEODESIC_REWARDS, RewardInputs, get_reward
 from mapless.sim.sampling import GoalSpec, StartGoalSampler
 from mapless.sim.scenarios import (
     PAPER_FIXED_GOAL,
@@ -124,6 +125,10 @@ class BatchSim:
         self.spec = self.contract.sector_spec(self.sensor.mount_yaw_rad)
         self.rand = config.rand
         self.reward_fn = get_reward(config.reward)
+        #: per-env geodesic goal fields (only for the rewards that use them)
+        self.geodesic = config.reward in GEODESIC_REWARDS
+        self.goal_fields: list[GoalField | None] = [None] * n_envs
+        self.geo_distance = np.full(n_envs, np.nan)
         self.goals = GoalSpec(
             min_distance_m=float(config.min_goal_distance_m or 1.0),
             max_distance_m=float(config.max_goal_distance_m or 5.0),
@@ -353,6 +358,9 @@ class BatchSim:
                 i, rng_moving, sampler, start_pose, goal_xy, float(self.motion.body_radius[i])
             )
         self.trajectories[i] = [(float(start_pose[0]), float(start_pose[1]))]
+        if self.geodesic:
+            # the sampler's clearance radius: its clear grid is cached on the layout
+            self.goal_fields[i] = goal_field(layout, goal_xy, sampler.radius)
         self.world.place(i, world)
         self.collisions.forget(i)
 
@@ -383,7 +391,20 @@ class BatchSim:
         self.sensing.observe(envs, self.scan(envs), reset=True)
         dist = np.hypot(*(self.goal[envs] - self.odom[envs, :2]).T)
         self.distance[envs] = dist
+        if self.geodesic:
+            self.geo_distance[envs] = self._geodesic_distance(envs)
         return self.observations(envs)
+
+    def _geodesic_distance(self, envs: I64) -> F64:
+        """Shortest-path goal distance (m) of the listed envs from their odometry (NaN where
+        unknown)."""
+        out = np.full(envs.size, np.nan)
+        xy = self.odom[envs, :2].tolist()
+        for k, i in enumerate(envs.tolist()):
+            f = self.goal_fields[i]
+            if f is not None:
+                out[k] = distance_at(f, xy[k][0], xy[k][1])
+        return out
 
     # ------------------------------------------------------------------ stepping
 
@@ -529,6 +550,11 @@ class BatchSim:
             outcome[collided] = Outcome.COLLISION
             outcome[timed_out] = Outcome.TIMEOUT
         self.distance = distance
+        prev_geo = geo = None
+        if self.geodesic:
+            prev_geo = self.geo_distance
+            geo = self._geodesic_distance(all_envs)
+            self.geo_distance = geo
         reward = self.reward_fn(
             RewardInputs(
                 prev_distance=prev_distance,
@@ -540,6 +566,8 @@ class BatchSim:
                 max_steps=self.max_steps,
                 min_range=self.sensing.sectors.min(axis=1).astype(np.float64),
                 step_length=self.step_length,
+                prev_geodesic=prev_geo,
+                geodesic=geo,
             )
         )
         self.ep_return += reward

@@ -1,7 +1,10 @@
-"""Rewards, selectable by name: ``shaped`` (default) and ``paper``.
+"""Rewards, selectable by name: ``shaped`` (default), ``paper``, ``geodesic``, ...
 
-Both are computed from the same per-step quantities (:class:`RewardInputs`), batched.
-See docs/sim.md for the reasoning behind every term.
+All are computed from the same per-step quantities (:class:`RewardInputs`), batched.
+See docs/sim.md for the reasoning behind every term. The ``geodesic*`` rewards measure
+progress along the shortest collision-free path instead of the straight line (training-only
+privileged information, :mod:`mapless.sim.geodesic`); the simulator computes that distance
+only for the rewards in :data:`GEODESIC_REWARDS`.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ class RewardInputs:
         max_steps: the time limit in steps.
         min_range: closest sector distance after the step (m).
         step_length: the largest possible progress per step (m): max speed × period.
+        prev_geodesic, geodesic: shortest collision-free path length to the goal before and
+            after the step (m; NaN where unknown), only for :data:`GEODESIC_REWARDS`.
     """
 
     prev_distance: F64
@@ -41,6 +46,8 @@ class RewardInputs:
     max_steps: int
     min_range: F64
     step_length: float
+    prev_geodesic: F64 | None = None
+    geodesic: F64 | None = None
 
 
 def paper_reward(x: RewardInputs) -> F64:
@@ -99,11 +106,46 @@ def shaped_dense_reward(x: RewardInputs) -> F64:
     return shaped_reward(x, DENSE_WEIGHTS)
 
 
+def geodesic_progress(x: RewardInputs) -> F64:
+    """Per-step decrease of the geodesic distance (m), the straight-line one where unknown."""
+    if x.prev_geodesic is None or x.geodesic is None:
+        return np.asarray(x.prev_distance - x.distance, dtype=np.float64)
+    geo = x.prev_geodesic - x.geodesic
+    ok = np.isfinite(geo)
+    return np.where(ok, geo, x.prev_distance - x.distance)
+
+
+def geodesic_reward(x: RewardInputs, weights: ShapedWeights | None = None) -> F64:
+    """:func:`shaped_reward` with progress along the shortest path instead of the straight
+    line: driving away from a goal behind a wall, towards the door, is progress."""
+    w = weights or SHAPED_WEIGHTS
+    progress = geodesic_progress(x) / x.step_length
+    near = np.minimum(np.maximum(1.0 - x.min_range / w.proximity_range_m, 0.0), 1.0)
+    r = w.progress * progress - w.time - w.proximity * near
+    r = np.where(x.reached, w.goal, r)
+    r = np.where(x.collided & ~x.reached, -w.collision, r)
+    return np.asarray(r, dtype=np.float64)
+
+
+#: :func:`geodesic_reward` with a stronger, wider clearance penalty (collisions lever).
+SAFE_WEIGHTS = ShapedWeights(proximity=0.05, proximity_range_m=0.4)
+
+
+def geodesic_safe_reward(x: RewardInputs) -> F64:
+    """:func:`geodesic_reward` with :data:`SAFE_WEIGHTS`."""
+    return geodesic_reward(x, SAFE_WEIGHTS)
+
+
 REWARDS: dict[str, Callable[[RewardInputs], F64]] = {
     "shaped": shaped_reward,
     "paper": paper_reward,
     "shaped_dense": shaped_dense_reward,
+    "geodesic": geodesic_reward,
+    "geodesic_safe": geodesic_safe_reward,
 }
+
+#: Rewards that need the geodesic distance (the simulator computes it only for these).
+GEODESIC_REWARDS = frozenset({"geodesic", "geodesic_safe"})
 
 
 def get_reward(name: str) -> Callable[[RewardInputs], F64]:

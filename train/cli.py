@@ -1,8 +1,9 @@
 """``mapless train``: train a PPO policy to the stopping criterion.
 
 Every field of the training config is an option (``mapless train --help``); ``--config FILE``
-starts from a saved ``config.json`` and options override it. ``--resume`` continues the run in
-``--run-dir`` from its ``last.pt``.
+starts from a saved ``config.json``, ``--recipe NAME`` from a named preset
+(:mod:`mapless.train.recipes`; ``transfer`` is the shipped policy's), and options override
+either. ``--resume`` continues the run in ``--run-dir`` from its ``last.pt``.
 """
 
 from __future__ import annotations
@@ -12,12 +13,20 @@ import json
 import logging
 
 from mapless.train.config import TrainConfig, add_config_arguments, config_from_args
+from mapless.train.errors import TrainError
 
 log = logging.getLogger(__name__)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="JSON", help="start from this config.json")
+    from mapless.train.recipes import RECIPES
+
+    parser.add_argument(
+        "--recipe",
+        choices=sorted(RECIPES),
+        help="start from this named recipe (transfer: the shipped policy's; docs/training.md)",
+    )
     parser.add_argument(
         "--resume", action="store_true", help="continue the run in --run-dir from its last.pt"
     )
@@ -38,14 +47,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def config_from_cli(args: argparse.Namespace) -> TrainConfig:
     """The run's config: ``--config`` (or, with ``--resume``, the run dir's config.json)
     with the given options on top."""
+    if args.config and getattr(args, "recipe", None):
+        raise TrainError("give --config or --recipe, not both")
     base = TrainConfig.load(args.config) if args.config else None
+    if getattr(args, "recipe", None):
+        from mapless.train.recipes import recipe_config
+
+        base = recipe_config(args.recipe)
     if args.resume and base is None and args.run_dir:
         from pathlib import Path
 
         saved = Path(args.run_dir) / "config.json"
         if saved.exists():
             base = TrainConfig.load(saved)
-    skip = ("config", "resume", "command", "rollout_workers", "ray", "verbose")
+    skip = ("config", "recipe", "resume", "command", "rollout_workers", "ray", "verbose")
     options = argparse.Namespace(**{k: v for k, v in vars(args).items() if k not in skip})
     return config_from_args(options, base)
 

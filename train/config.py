@@ -44,6 +44,8 @@ class TrainConfig:
         reward: simulator reward, ``shaped`` or ``paper``.
         sensor: simulated LiDAR profile; ``lds01_frontal`` (the LDS-01's 181 frontal beams)
             gives the same sectors as ``lds01`` (360 beams) at about twice the speed.
+        episodes_per_layout: procedural training envs keep their layout for this many
+            episodes (new start and goal each time): fewer layout builds per step.
         sim_workers: training env worker processes (2: half the worlds on the second core;
             identical results).
         final_eval_episodes: held-out episodes evaluated at the end (0: skip).
@@ -69,6 +71,7 @@ class TrainConfig:
     domain_randomization: bool = False
     reward: str = "shaped"
     sensor: str = "lds01"
+    episodes_per_layout: int = 1
     sim_workers: int = 1
     final_eval_episodes: int = 200
     final_eval_maps: bool = False

@@ -111,6 +111,8 @@ def _env_kwargs(config: TrainConfig, training: bool = True) -> dict[str, Any]:
     kwargs: dict[str, Any] = {"reward": config.reward, "sensor": config.sensor}
     if training and config.domain_randomization:
         kwargs["randomization"] = "training"
+    if training and config.episodes_per_layout > 1:
+        kwargs["episodes_per_layout"] = config.episodes_per_layout
     if training and config.sim_workers > 1:
         kwargs["num_workers"] = config.sim_workers
     return kwargs
