@@ -21,7 +21,6 @@ RECIPES: dict[str, dict[str, Any]] = {
         "reward": "geodesic",
         "domain_randomization": True,
         "sensor": "lds01_frontal",
-        "episodes_per_layout": 4,
         "sim_workers": 2,
         "total_steps": 4_000_000,
         "time_budget_s": 1140.0,
