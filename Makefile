@@ -40,9 +40,9 @@ typecheck: $(STAMP)
 unit: $(STAMP)
 	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST $(BIN)/python -m pytest -q
 
-# Train a fresh policy to the stopping criterion (see docs/training.md).
+# Train a fresh policy with the shipped policy's recipe (docs/training.md: --recipe transfer).
 train: $(STAMP)
-	$(BIN)/mapless train --arch residual --scenario procedural
+	$(BIN)/mapless train --recipe transfer
 
 # The runtime ships a copy of the trained policy (runtime/assets/policy.onnx, package data):
 # refresh it after a new train/pretrained/policy.onnx. tests/test_wheel.py checks they match.
