@@ -15,11 +15,12 @@ not pay for lazy initialization.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -198,18 +199,19 @@ def check_metadata(metadata: Mapping[str, str], contract: Contract, what: str) -
             f"{what}: metadata format version {metadata[KEY_FORMAT_VERSION]!r} is not "
             f"supported by this runtime (it reads version {FORMAT_VERSION}); upgrade mapless"
         )
-    for key, expected in ((KEY_OBS_DIM, STATE_DIM), (KEY_ACTION_DIM, ACTION_DIM)):
-        if metadata[key] != str(expected):
-            raise MaplessRuntimeError(
-                f"{what}: {key} is {metadata[key]!r}, but this runtime's contract has {expected}"
-            )
     params = parse_json_key(metadata, KEY_CONTRACT, what)
     if not isinstance(params, dict):
         raise MaplessRuntimeError(
             f"{what}: metadata key {KEY_CONTRACT!r} must hold a JSON object, got "
             f"{type(params).__name__}"
         )
+    # the contract first: a variant mismatch (clearance cap, history) is named as such
     contract.check_matches(params, metadata[KEY_CONTRACT_FINGERPRINT], what)
+    for key, expected in ((KEY_OBS_DIM, contract.obs_dim), (KEY_ACTION_DIM, ACTION_DIM)):
+        if metadata[key] != str(expected):
+            raise MaplessRuntimeError(
+                f"{what}: {key} is {metadata[key]!r}, but this runtime's contract has {expected}"
+            )
 
 
 def check_integrity(model: bytes, metadata: Mapping[str, str], what: str) -> None:
@@ -245,12 +247,13 @@ def _dims(shape: Any) -> list[Any]:
     return list(shape) if isinstance(shape, list | tuple) else []
 
 
-def check_io(session: ort.InferenceSession, what: str) -> None:
-    """Check the graph maps ``obs`` float [batch, 14] to ``action`` float [batch, 2]."""
+def check_io(session: ort.InferenceSession, what: str, obs_dim: int = STATE_DIM) -> None:
+    """Check the graph maps ``obs`` float [batch, obs_dim] (the contract's 14, or 14·k for
+    the history variant) to ``action`` float [batch, 2]."""
     inputs = session.get_inputs()
     outputs = session.get_outputs()
     expected = (
-        f"one input {INPUT_NAME!r} tensor(float) [batch, {STATE_DIM}] and an output "
+        f"one input {INPUT_NAME!r} tensor(float) [batch, {obs_dim}] and an output "
         f"{OUTPUT_NAME!r} tensor(float) [batch, {ACTION_DIM}]"
     )
     got = (
@@ -260,7 +263,7 @@ def check_io(session: ort.InferenceSession, what: str) -> None:
         + ", ".join(f"{o.name!r} {o.type} {_dims(o.shape)}" for o in outputs)
     )
     ok = len(inputs) == 1 and inputs[0].name == INPUT_NAME and inputs[0].type == "tensor(float)"
-    ok = ok and _dims(inputs[0].shape)[1:] == [STATE_DIM] and len(_dims(inputs[0].shape)) == 2
+    ok = ok and _dims(inputs[0].shape)[1:] == [obs_dim] and len(_dims(inputs[0].shape)) == 2
     out = [o for o in outputs if o.name == OUTPUT_NAME]
     ok = ok and len(out) == 1 and out[0].type == "tensor(float)"
     ok = ok and len(_dims(out[0].shape)) == 2 and _dims(out[0].shape)[1] == ACTION_DIM
@@ -287,7 +290,7 @@ class OnnxPolicy:
         path: the file.
         contract: the contract the policy was checked against (equal to the file's).
         metadata: every ``metadata_props`` entry of the file (keys in ``docs/export.md``).
-        obs_dim: state size (14).
+        obs_dim: observation size (the contract's ``obs_dim``: 14, or 14·k with history).
         action_dim: action size (2).
         intra_op_threads: the session's intra-op thread count.
 
@@ -302,6 +305,12 @@ class OnnxPolicy:
             hash); a graph with the wrong inputs or outputs.
     """
 
+    #: ``act`` on an (N, 14) batch returns, row for row, bit for bit what ``act`` returns for
+    #: each row alone (onnxruntime's CPU kernels reduce each row in the same order whatever
+    #: the batch size): bag replay may then run many states in one call
+    #: (:mod:`mapless.runtime.controller.batch`, which also checks it once per policy).
+    rows_independent = True
+
     def __init__(
         self,
         path: str | os.PathLike[str],
@@ -311,7 +320,7 @@ class OnnxPolicy:
         self.path = Path(path)
         self.contract = contract if contract is not None else Contract()
         self.intra_op_threads = intra_op_threads
-        self.obs_dim = STATE_DIM
+        self.obs_dim = self.contract.obs_dim
         self.action_dim = ACTION_DIM
         what = str(self.path)
         model = _read_model_bytes(self.path)
@@ -319,7 +328,7 @@ class OnnxPolicy:
         self.metadata: dict[str, str] = read_metadata(self._session)
         check_metadata(self.metadata, self.contract, what)
         check_integrity(model, self.metadata, what)
-        check_io(self._session, what)
+        check_io(self._session, what, self.obs_dim)
         # One preallocated input and output buffer, bound once, for the single-state path.
         self._obs1: FloatArray = np.zeros((1, self.obs_dim), dtype=np.float32)
         self._action1: FloatArray = np.zeros((1, self.action_dim), dtype=np.float32)
@@ -330,6 +339,9 @@ class OnnxPolicy:
         self._binding.bind_output(
             OUTPUT_NAME, "cpu", 0, np.float32, list(self._action1.shape), self._action1.ctypes.data
         )
+        self._obs_row = self._obs1[0]
+        self._action_row = self._action1[0]
+        self._run_bound = self._bound_runner()
         self._warm_up()
         logger.info(
             "loaded ONNX policy %s (contract %s, %d intra-op thread%s)",
@@ -351,6 +363,23 @@ class OnnxPolicy:
             return None
         value = parse_json_key(self.metadata, KEY_PARITY, str(self.path))
         return value if isinstance(value, dict) else None
+
+    def _bound_runner(self) -> Callable[[], None]:
+        """``session.run_with_iobinding(binding)`` as one call of onnxruntime's C++ binding.
+
+        The public wrapper re-checks on every call that the binding belongs to the session and
+        whether WebGPU graph capture is on (about 1 µs on a slow core, see docs/benchmarks.md,
+        "The per-scan step"); both are fixed here, so they are checked once. An onnxruntime
+        without the ``_sess``/``_iobinding`` attributes gets the public wrapper.
+        """
+        session, binding = self._session, self._binding
+        c_session = getattr(session, "_sess", None)
+        c_binding = getattr(binding, "_iobinding", None)
+        capture = getattr(c_session, "is_webgpu_graph_capture_enabled", None)
+        run = getattr(c_session, "run_with_iobinding", None)
+        if run is None or c_binding is None or (capture is not None and capture()):
+            return functools.partial(session.run_with_iobinding, binding)
+        return functools.partial(run, c_binding, None)
 
     def _warm_up(self) -> None:
         what = str(self.path)
@@ -391,19 +420,19 @@ class OnnxPolicy:
         x = state if isinstance(state, np.ndarray) else np.asarray(state)
         if x.shape == (self.obs_dim,):
             try:
-                np.copyto(self._obs1[0], x, casting="same_kind")
+                np.copyto(self._obs_row, x, casting="same_kind")
             except TypeError:
                 raise self._bad_input(f"got dtype {x.dtype}") from None
             try:
-                self._session.run_with_iobinding(self._binding)
+                self._run_bound()
             except Exception as exc:
                 raise MaplessRuntimeError(
                     f"{self.path}: inference failed: {_first_line(exc)}"
                 ) from None
             if out is None:
-                single: FloatArray = self._action1[0].copy()
+                single: FloatArray = self._action_row.copy()
                 return single
-            out[...] = self._action1[0]
+            out[...] = self._action_row
             return out
         if x.ndim == 2 and x.shape[1] == self.obs_dim:
             if x.dtype.kind not in "fiub":
