@@ -23,7 +23,7 @@ RECIPES: dict[str, dict[str, Any]] = {
         "sensor": "lds01_frontal",
         "sim_workers": 2,
         "total_steps": 4_000_000,
-        "time_budget_s": 1140.0,
+        "time_budget_s": 0.0,
         "stop_at_target": False,
         "eval_every": 10,
         "eval_episodes": 40,
