@@ -43,7 +43,7 @@ class SimConfig:
         robot: robot profile name or TOML path (nominal: the contract is built from it).
         sensor: sensor profile name ("lds01", "lds01_frontal", "generic_180"), a dict of
             SensorConfig fields, or a SensorConfig.
-        reward: "shaped" (default) or "paper".
+        reward: "shaped" (default), "paper", "geodesic", ... (mapless.sim.rewards.REWARDS).
         max_steps: time limit in control steps (truncation).
         goal_tolerance_m: the goal is reached within this distance (paper: d_g = 0.2 m).
         min_goal_distance_m, max_goal_distance_m: straight-line start-goal distance range.

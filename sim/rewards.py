@@ -87,8 +87,12 @@ def shaped_reward(x: RewardInputs, weights: ShapedWeights | None = None) -> F64:
     progress·(d_prev − d)/step_length − time − proximity·max(0, 1 − min_range/0.3 m) per step;
     +goal on reaching the goal, −collision on a collision.
     """
-    w = weights or SHAPED_WEIGHTS
-    progress = (x.prev_distance - x.distance) / x.step_length
+    return _shaped(x, x.prev_distance - x.distance, weights or SHAPED_WEIGHTS)
+
+
+def _shaped(x: RewardInputs, progress_m: F64, w: ShapedWeights) -> F64:
+    """The shaped reward's terms with the per-step progress ``progress_m`` (m)."""
+    progress = progress_m / x.step_length
     near = np.minimum(np.maximum(1.0 - x.min_range / w.proximity_range_m, 0.0), 1.0)
     r = w.progress * progress - w.time - w.proximity * near
     r = np.where(x.reached, w.goal, r)
@@ -118,13 +122,7 @@ def geodesic_progress(x: RewardInputs) -> F64:
 def geodesic_reward(x: RewardInputs, weights: ShapedWeights | None = None) -> F64:
     """:func:`shaped_reward` with progress along the shortest path instead of the straight
     line: driving away from a goal behind a wall, towards the door, is progress."""
-    w = weights or SHAPED_WEIGHTS
-    progress = geodesic_progress(x) / x.step_length
-    near = np.minimum(np.maximum(1.0 - x.min_range / w.proximity_range_m, 0.0), 1.0)
-    r = w.progress * progress - w.time - w.proximity * near
-    r = np.where(x.reached, w.goal, r)
-    r = np.where(x.collided & ~x.reached, -w.collision, r)
-    return np.asarray(r, dtype=np.float64)
+    return _shaped(x, geodesic_progress(x), weights or SHAPED_WEIGHTS)
 
 
 #: :func:`geodesic_reward` with a stronger, wider clearance penalty (collisions lever).

@@ -41,7 +41,8 @@ class TrainConfig:
         stop_at_target: stop at target_success (otherwise run the whole budget).
         domain_randomization: train with the simulator's ``training`` randomization preset
             (sensor noise, dropout, latency, wheel noise, slip, robot scale); tests never are.
-        reward: simulator reward, ``shaped`` or ``paper``.
+        reward: simulator reward, ``shaped``, ``paper`` or ``geodesic`` (progress along the
+            shortest path; the transfer recipe's), see mapless.sim.rewards.
         sensor: simulated LiDAR profile; ``lds01_frontal`` (the LDS-01's 181 frontal beams)
             gives the same sectors as ``lds01`` (360 beams) at about twice the speed.
         episodes_per_layout: procedural training envs keep their layout for this many
