@@ -287,3 +287,25 @@ def test_commanded_actions_equal_actions_to_commands_bit_for_bit(
     got = batch_module.commanded_actions(raw, robot)
     want = actions_to_commands(raw.astype(np.float64), robot).action
     assert np.array_equal(got.view(np.uint64), want.view(np.uint64))
+
+
+@pytest.mark.parametrize("repeated", [0.0, 0.5, 0.9, 1.0])
+def test_steps_csv_numbers_equal_one_percent_per_row(repeated: float) -> None:
+    """steps.csv's column-wise formatting (each distinct value once, then a join or one
+    ``%`` per row) gives exactly what one ``%`` per row gives: -0.0 vs 0.0, NaN, inf, and
+    columns from all distinct to all equal."""
+    from mapless.runtime.replay.table import _number_text
+
+    rng = np.random.default_rng(int(repeated * 10))
+    k = 700
+    formats = ["%.6f", "%d", *["%.6g"] * 6, *["%.7g"] * 6, *["%.9g"] * 6, "%.3f"]
+    block = rng.normal(0.0, 3.0, (k, len(formats)))
+    block[:, 1] = rng.integers(0, 2000, k)
+    few = rng.random(len(formats)) < repeated  # these columns take a handful of values
+    few[1] = False  # the beam count stays an integer
+    palette = np.array([0.0, -0.0, np.nan, np.inf, -np.inf, 1.0, 0.1, 3.5, -2.75, 1e-7])
+    for j in np.flatnonzero(few):
+        block[:, j] = rng.choice(palette, k)
+    block[rng.random((k, len(formats))) < 0.01] = -0.0
+    want = [",".join(formats) % tuple(row) for row in block.tolist()]
+    assert _number_text(block, formats) == want
