@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mapless.runtime.contract import Contract
 from mapless.sim.outcomes import Outcome
 from mapless.train.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
 from mapless.train.config import TrainConfig
@@ -57,6 +58,7 @@ class Progress:
     episodes: int = 0
     successes: int = 0
     train_time_s: float = 0.0
+    train_cpu_s: float = 0.0  # CPU time of this process in the iterations (not sim workers')
     wall_time_s: float = 0.0
     best_success: float = -1.0
     evals: list[dict[str, Any]] = field(default_factory=list)
@@ -85,6 +87,7 @@ class TrainResult:
     wall_time_s: float
     train_time_s: float
     sps: float
+    train_cpu_s: float
     steps_to_target: int
     episodes_to_target: int
     time_to_target_s: float
@@ -108,7 +111,11 @@ def _env_kwargs(config: TrainConfig, training: bool = True) -> dict[str, Any]:
     """Simulator options of the training (or test) envs."""
     if config.scenario == "toy":
         return {}
-    kwargs: dict[str, Any] = {"reward": config.reward, "sensor": config.sensor}
+    kwargs: dict[str, Any] = {
+        "reward": config.reward,
+        "sensor": config.sensor,
+        **config.contract_variant(),
+    }
     if training and config.domain_randomization:
         kwargs["randomization"] = "training"
     if training and config.sim_workers > 1:
@@ -138,6 +145,8 @@ class Trainer:
             raise TrainError(
                 f"env has {self.env.num_envs} sub-envs, config.ppo.num_envs is {ppo.num_envs}"
             )
+        #: the contract the envs run (its variants included); None for the toy env
+        self.contract: Contract | None = getattr(self.env, "contract", None)
         obs_shape = self.env.single_observation_space.shape
         act_shape = self.env.single_action_space.shape
         if obs_shape is None or act_shape is None or len(obs_shape) != 1 or len(act_shape) != 1:
@@ -150,8 +159,10 @@ class Trainer:
         self.config = dataclasses.replace(config, model=model_config)
         self.model = ActorCritic(model_config)
         self.model.train()
+        # fused: one kernel per step for all parameters instead of ~10 tensor operations per
+        # parameter (docs/benchmarks.md, train profile: a third less update time on CPU).
         self.optimizer = torch.optim.Adam(
-            self.model.parameters(), lr=ppo.learning_rate, eps=ppo.adam_eps
+            self.model.parameters(), lr=ppo.learning_rate, eps=ppo.adam_eps, fused=True
         )
         self.eval_env = make_vec_env(
             config.scenario,
@@ -190,11 +201,12 @@ class Trainer:
             self.optimizer,
             config=self.config.to_dict(),
             global_step=self.progress.global_step,
+            contract=self.contract,
             extra=self._extra(),
         )
 
     def _init_from(self, path: Path) -> None:
-        model, _ = load_checkpoint(path)
+        model, _ = load_checkpoint(path, contract=self.contract)
         if model.config != self.config.model:
             raise TrainError(
                 f"--init-from {path}: its model {model.config} differs from this run's "
@@ -209,7 +221,7 @@ class Trainer:
         if not path.exists():
             log.info("no %s to resume from; starting a new run", path)
             return
-        model, checkpoint = load_checkpoint(path)
+        model, checkpoint = load_checkpoint(path, contract=self.contract)
         saved = TrainConfig.from_dict(checkpoint["config"])
         if saved.model != self.config.model or saved.ppo.num_envs != self.config.ppo.num_envs:
             raise TrainError(
@@ -268,7 +280,7 @@ class Trainer:
             lr = annealed_learning_rate(ppo.learning_rate, p.update / num_updates)
             for group in self.optimizer.param_groups:
                 group["lr"] = lr
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         self.rollout.episodes.clear()
         steps = self.collect()
         t1 = time.perf_counter()
@@ -287,6 +299,7 @@ class Trainer:
         p.update += 1
         p.global_step += steps
         p.train_time_s += t2 - t0
+        p.train_cpu_s += time.process_time() - c0
         for ep in self.rollout.episodes:
             p.episodes += 1
             success = ep.outcome == Outcome.GOAL
@@ -419,7 +432,7 @@ class Trainer:
         """Held-out evaluation of the best policy; written to ``final_eval.json``."""
         from mapless.train.evaluate import heldout_evaluation
 
-        model, _ = load_checkpoint(self.run_dir / BEST)
+        model, _ = load_checkpoint(self.run_dir / BEST, contract=self.contract)
         report = heldout_evaluation(
             torch_policy(model),
             self.config.scenario,
@@ -445,6 +458,7 @@ class Trainer:
             wall_time_s=p.wall_time_s,
             train_time_s=p.train_time_s,
             sps=p.global_step / max(p.train_time_s, 1e-9),
+            train_cpu_s=p.train_cpu_s,
             steps_to_target=p.target_step,
             episodes_to_target=p.target_episodes,
             time_to_target_s=p.target_time_s,
