@@ -371,8 +371,9 @@ def _covered_minima(
 
     Per beam: a valid reading (lo <= r <= hi) reads min(r, max_r), +inf ("no return") reads
     max_r, -inf ("too close") min(lo, max_r), anything else (NaN, out of limits) is no
-    reading. Rows whose in-field readings are all valid or +inf (what a simulator produces)
-    take the shortcut min(min over the sector, max_r); the other rows get the rules above.
+    reading. Rows whose in-field readings are all valid, +inf or NaN (what a simulator and
+    most LiDARs produce) take the shortcut min(min over the sector's non-NaN readings,
+    max_r); the other rows get the rules above.
     The in-field beams are gathered as (beam, scan) rows, so that each sector's minimum is
     one reduction over contiguous rows of N values (``minimum.reduceat`` along the rows of
     (scan, beam) is several times slower).
@@ -382,9 +383,11 @@ def _covered_minima(
     bounds = list(zip(starts, [*starts[1:], rt.shape[0]], strict=True))
     mins = np.empty((len(bounds), r2.shape[0]), dtype=np.float32)
     for k, (a, b) in enumerate(bounds):
-        np.min(rt[a:b], axis=0, out=mins[k])  # NaN wherever a sector holds a NaN
+        # NaN readings are no readings: fmin skips them (NaN only where a sector holds
+        # nothing else), so real scans with a few NaN take the shortcut too
+        np.fmin.reduce(rt[a:b], axis=0, out=mins[k])
     with np.errstate(invalid="ignore"):
-        fine = mins.min(axis=0) >= lo  # no NaN, no -inf, nothing below lo
+        fine = mins.min(axis=0) >= lo  # no all-NaN sector, no -inf, nothing below lo
         above = rt > hi
         if np.count_nonzero(above) != np.count_nonzero(rt == _INF32):
             # some finite reading above hi (every +inf is above the finite hi)
