@@ -138,6 +138,7 @@ class MaplessCore:
         self.diag_pub: Any = None
         self._diag_period = 1.0
         self._diag_last = -math.inf
+        self._last_scan_s = -math.inf
         self._last_error_log = -math.inf
         self._suppressed_errors = 0
         self.health = HealthMonitor(0.2)
@@ -247,14 +248,14 @@ class MaplessCore:
             )
         )
         # Diagnostics are published right after a scan's command once they are due, so their
-        # report never delays a command; the timer (4x faster) is the fallback that keeps them
-        # coming when no scans do, once they are half a period overdue.
+        # report never delays a command; the timer publishes them only while no scan has
+        # arrived for a whole period (no scans, or scans slower than diagnostics_rate).
         self._diag_period = 1.0 / float(p["diagnostics_rate"])
         self._diag_last = -math.inf
+        self._last_scan_s = -math.inf
         self._add(
             self.create_timer(
-                0.25 * self._diag_period,
-                self._guard("diagnostics", self._on_diagnostics_timer),
+                self._diag_period, self._guard("diagnostics", self._on_diagnostics_timer)
             )
         )
         self.health.set_state("inactive", "", "configured")
@@ -419,15 +420,17 @@ class MaplessCore:
         self.health.callback.add(time.perf_counter() - t0)
         if self.marker_pub is not None:
             self._publish_markers(result)
-        if self._diagnostics_due(now, 1.0):
+        self._last_scan_s = now
+        if self._since(self._diag_last, now) >= self._diag_period:
             self._publish_diagnostics()
 
-    def _diagnostics_due(self, now: float, periods: float) -> bool:
-        since = now - self._diag_last
-        return since >= periods * self._diag_period or since < 0.0  # < 0: the clock went back
+    @staticmethod
+    def _since(then: float, now: float) -> float:
+        """Seconds from ``then`` to ``now``; infinite when the clock went back (sim time)."""
+        return now - then if now >= then else math.inf
 
     def _on_diagnostics_timer(self) -> None:
-        if self._diagnostics_due(self._now(), 1.5):
+        if self._since(self._last_scan_s, self._now()) >= self._diag_period:
             self._publish_diagnostics()
 
     def _frame_error(self, what: str, frame: str) -> str | None:
