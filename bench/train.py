@@ -55,10 +55,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--peer-updates", type=int, default=2, help="PPO updates per SB3 repeat (default 2)"
     )
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        help="also time each phase of --updates iterations (pinned to one core, like --peer)",
+    )
+    parser.add_argument(
+        "--profile-top", type=int, default=0, help="with --profile: cProfile's top N functions"
+    )
 
 
-def sb3_env_steps_per_s(config: Any, updates: int) -> float:
-    """SB3 PPO env-steps/s (rollout + update) with ``config``'s PPO shape on its scenario."""
+def sb3_ppo(config: Any) -> tuple[Any, Any]:
+    """SB3's PPO and its ``DummyVecEnv`` with ``config``'s PPO shape on its scenario."""
     try:
         from stable_baselines3 import PPO
         from stable_baselines3.common.vec_env import DummyVecEnv
@@ -84,28 +92,32 @@ def sb3_env_steps_per_s(config: Any, updates: int) -> float:
         seed=config.seed,
         verbose=0,
     )
-    steps = updates * ppo.num_envs * ppo.num_steps
-    t0 = time.perf_counter()
+    return model, env
+
+
+def sb3_env_steps_per_s(config: Any, updates: int) -> tuple[float, float]:
+    """SB3 PPO env-steps per second and per CPU-second (rollout + update) with ``config``'s
+    PPO shape on its scenario."""
+    model, env = sb3_ppo(config)
+    steps = updates * config.ppo.batch_size
+    t0, c0 = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=steps)
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     env.close()
-    return float(steps / elapsed)
+    return float(steps / elapsed), float(steps / cpu)
 
 
 def peer_comparison(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     """mapless vs SB3, interleaved, this process pinned to one core; medians and ratio."""
-    import os
     import statistics
-
-    import torch
 
     from mapless.train.trainer import train
 
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    torch.set_num_threads(1)
+    pinned = _pin_one_core()
     ours: list[float] = []
     peer: list[float] = []
+    ours_cpu: list[float] = []
+    peer_cpu: list[float] = []
     for k in range(args.repeats):
         base = _config(args, tmp / f"peer-{k}", stop_at_target=False)
         config = _config(
@@ -117,19 +129,70 @@ def peer_comparison(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
             eval_episodes=1,  # not timed; only the end-of-run test trial
             sim_workers=1,
         )
-        ours.append(train(config).sps)
-        peer.append(sb3_env_steps_per_s(config, args.peer_updates))
+        result = train(config)
+        ours.append(result.sps)
+        ours_cpu.append(result.global_step / max(result.train_cpu_s, 1e-9))
+        sps, cpu_sps = sb3_env_steps_per_s(config, args.peer_updates)
+        peer.append(sps)
+        peer_cpu.append(cpu_sps)
     mapless_sps, sb3_sps = statistics.median(ours), statistics.median(peer)
+    mapless_cpu, sb3_cpu = statistics.median(ours_cpu), statistics.median(peer_cpu)
     return {
         "peer": "stable-baselines3 " + _version("stable-baselines3"),
-        "pinned_cpu": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "pinned_cpu": pinned,
         "repeats": args.repeats,
         "mapless_env_steps_per_s": [round(v, 1) for v in ours],
         "sb3_env_steps_per_s": [round(v, 1) for v in peer],
         "mapless_median": round(mapless_sps, 1),
         "sb3_median": round(sb3_sps, 1),
         "ratio": round(mapless_sps / sb3_sps, 2),
+        # Both sides run in this one pinned process, so CPU seconds are the same one core's;
+        # per CPU-second is the figure that other agents' load on the core does not inflate.
+        "mapless_env_steps_per_cpu_s": [round(v, 1) for v in ours_cpu],
+        "sb3_env_steps_per_cpu_s": [round(v, 1) for v in peer_cpu],
+        "ratio_per_cpu_s": round(mapless_cpu / sb3_cpu, 2),
     }
+
+
+def _pin_one_core() -> list[int] | None:
+    """Pin this process to its lowest allowed core and torch to one thread (both sides alike)."""
+    import os
+
+    import torch
+
+    torch.set_num_threads(1)
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    return sorted(os.sched_getaffinity(0))
+
+
+def phase_profile(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+    """Per-phase wall times (and optionally cProfile) of mapless PPO at the benchmark's shape."""
+    from mapless.bench.train_profile import phase_table, profile_iterations
+    from mapless.train.trainer import Trainer
+
+    pinned = _pin_one_core()
+    config = _config(args, tmp / "profile", stop_at_target=False, eval_episodes=1, sim_workers=1)
+    trainer = Trainer(config)
+    try:
+        profile = profile_iterations(trainer, args.updates, top=args.profile_top)
+    finally:
+        trainer.env.close()
+        trainer.eval_env.close()
+    profile["pinned_cpu"] = pinned
+    profile["table"] = phase_table(profile).splitlines()
+    if args.peer == "sb3":
+        from mapless.bench.train_profile import profile_sb3
+
+        model, env = sb3_ppo(config)
+        try:
+            peer = profile_sb3(model, args.peer_updates, config.ppo.batch_size)
+        finally:
+            env.close()
+        peer["table"] = phase_table(peer).splitlines()
+        profile["sb3"] = peer
+    return profile
 
 
 def _version(dist: str) -> str:
@@ -218,6 +281,8 @@ def run(args: argparse.Namespace) -> int:
                 "run_wall_time_s": round(result.wall_time_s, 1),
                 "env_steps_per_s_incl_updates": round(result.sps, 1),
             }
+        if args.profile:
+            results["profile"] = phase_profile(args, Path(tmp))
         if args.peer:
             results["peer_comparison"] = peer_comparison(args, Path(tmp))
     results["load_avg_at_end"] = os.getloadavg()[0]
