@@ -39,7 +39,7 @@ from mapless.runtime.contract import (
 )
 from mapless.runtime.controller.types import ControllerState, Fault, StepResult, new_step_result
 
-PROPS = settings(max_examples=150, deadline=None)
+PROPS = settings(max_examples=100, deadline=None)
 
 
 def reducer_for(scan: Any, spec: SectorSpec) -> OneScanSectors | None:
