@@ -27,7 +27,12 @@ import torch
 
 from mapless.runtime.contract import Contract
 from mapless.sim.outcomes import Outcome
-from mapless.train.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+from mapless.train.checkpoint import (
+    load_checkpoint,
+    model_from_checkpoint,
+    read_checkpoint,
+    save_checkpoint,
+)
 from mapless.train.config import TrainConfig
 from mapless.train.envs import make_vec_env
 from mapless.train.errors import TrainError
@@ -202,7 +207,7 @@ class Trainer:
         )
 
     def _init_from(self, path: Path) -> None:
-        model, _ = load_checkpoint(path, contract=self.contract)
+        model = self._init_model(path)
         if model.config != self.config.model:
             raise TrainError(
                 f"--init-from {path}: its model {model.config} differs from this run's "
@@ -211,6 +216,30 @@ class Trainer:
         self.model.load_state_dict(model.state_dict())
         self.model.train()
         log.info("initialized weights and normalizer from %s", path)
+
+    def _init_model(self, path: Path) -> ActorCritic:
+        """The model to start from: a checkpoint of this run's contract, or of the same
+        contract with other variants (docs/contract.md, 5a: fine-tuning a default-contract
+        policy under the clearance cap); this run's checkpoints carry this run's contract."""
+        if self.contract is None or not self.contract.is_variant:
+            model, _ = load_checkpoint(path, contract=self.contract)
+            return model
+        checkpoint = read_checkpoint(path)
+        params = checkpoint.get("contract")
+        base = Contract.from_dict(params) if isinstance(params, dict) else Contract()
+        same_base = dataclasses.replace(base, clearance=None, history=1) == dataclasses.replace(
+            self.contract, clearance=None, history=1
+        )
+        if not same_base:  # another robot, range, ...: refused as load_checkpoint does
+            load_checkpoint(path, contract=self.contract)
+        if base.fingerprint != self.contract.fingerprint:
+            log.info(
+                "--init-from %s: contract %s, fine-tuned here under %s",
+                path,
+                base.fingerprint,
+                self.contract.fingerprint,
+            )
+        return model_from_checkpoint(checkpoint, str(path))
 
     def _resume(self) -> None:
         path = self.run_dir / LAST
