@@ -75,5 +75,5 @@ def test_init_from_refuses_another_observation_size_or_robot(tmp_path: Path) -> 
     checkpoint = read_checkpoint(path)
     checkpoint["contract"]["robot"]["name"] = "other_robot"
     torch.save(checkpoint, tmp_path / "robot.pt")
-    with pytest.raises(MaplessRuntimeError, match="robot.name"):
+    with pytest.raises(MaplessRuntimeError, match=r"robot\.name"):
         trainer._init_model(tmp_path / "robot.pt")
