@@ -168,8 +168,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec(
         "executor",
-        "single",
-        "rclpy executor: events (rclpy.experimental EventsExecutor), single or multi",
+        "events",
+        "rclpy executor: events (rclpy.experimental EventsExecutor, the default: lowest "
+        "scan-to-command latency in docs/benchmarks.md), single or multi",
     ),
     ParamSpec(
         "scan_frame",
