@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 from contract_reference import reference_sectors
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from mapless.runtime import (
@@ -242,6 +242,20 @@ any_action = st.one_of(
 
 @PROPS
 @given(profiles(), st.lists(st.tuples(any_action, any_action), min_size=1, max_size=16))
+@example(  # hypothesis found it: a denormal action whose speeds round to -0.0 vs -5e-324
+    RobotProfile(
+        name="random",
+        wheel_radius_m=1.0,
+        wheel_separation_m=0.921875,
+        max_linear_mps=1.0,
+        max_angular_radps=1.0,
+        max_wheel_speed_mps=2.5,
+        max_wheel_accel_mps2=1.0,
+        footprint_radius_m=1.0,
+        footprint=(),
+    ),
+    [(0.0, 2.2250738585e-313)],
+)
 def test_commands_finite_limited_consistent(robot: RobotProfile, actions: list[Any]) -> None:
     a = np.asarray(actions, dtype=np.float64)
     cmd = actions_to_commands(a, robot)
@@ -254,14 +268,16 @@ def test_commands_finite_limited_consistent(robot: RobotProfile, actions: list[A
     assert (np.abs(cmd.linear_x) <= robot.max_linear_mps * (1 + eps)).all()
     assert (np.abs(cmd.angular_z) <= robot.max_angular_radps * (1 + eps)).all()
     # Kinematic consistency: every field describes the same motion.
-    np.testing.assert_allclose(cmd.wheel_radps, cmd.wheel_mps / robot.wheel_radius_m)
+    # atol: a denormal action (hypothesis found 2.2e-313) may come out as -0.0 instead of
+    # -5e-324; 1e-12 m/s is far below any speed a wheel can be commanded.
+    np.testing.assert_allclose(cmd.wheel_radps, cmd.wheel_mps / robot.wheel_radius_m, atol=1e-12)
     np.testing.assert_allclose(cmd.linear_x, cmd.wheel_mps.mean(axis=-1), atol=1e-12)
     np.testing.assert_allclose(
         cmd.angular_z,
         (cmd.wheel_mps[:, 1] - cmd.wheel_mps[:, 0]) / robot.wheel_separation_m,
         atol=1e-12,
     )
-    np.testing.assert_allclose(cmd.action * robot.max_wheel_speed_mps, cmd.wheel_mps)
+    np.testing.assert_allclose(cmd.action * robot.max_wheel_speed_mps, cmd.wheel_mps, atol=1e-12)
     # NaN means stop for that wheel: it is commanded like 0.
     zeroed = np.where(np.isnan(a), 0.0, a)
     np.testing.assert_array_equal(actions_to_commands(zeroed, robot).wheel_mps, cmd.wheel_mps)
