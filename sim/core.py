@@ -43,13 +43,18 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from mapless.runtime.contract import STATE_DIM, Contract, contract_actions_to_commands
+from mapless.runtime.contract import (
+    STATE_DIM,
+    Contract,
+    contract_actions_to_commands,
+    state_from_floats,
+)
 from mapless.runtime.history import StateHistory
 from mapless.runtime.profiles import load_profile
 from mapless.sim.collisions import Collisions
 from mapless.sim.config import SimConfig
 from mapless.sim.errors import SimError
-from mapless.sim.geodesic import GoalField, distance_at, goal_field
+from mapless.sim.geodesic import GoalField, distances_at, goal_field
 from mapless.sim.kernels import flags_kernel, use_numba
 from mapless.sim.layout import Layout
 from mapless.sim.motion import Motion, integrate, integrate_substeps
@@ -410,13 +415,9 @@ class BatchSim:
     def _geodesic_distance(self, envs: I64) -> F64:
         """Shortest-path goal distance (m) of the listed envs from their odometry (NaN where
         unknown)."""
-        out = np.full(envs.size, np.nan)
-        xy = self.odom[envs, :2].tolist()
-        for k, i in enumerate(envs.tolist()):
-            f = self.goal_fields[i]
-            if f is not None:
-                out[k] = distance_at(f, xy[k][0], xy[k][1])
-        return out
+        fields = self.goal_fields
+        xy: list[list[float]] = self.odom[envs, :2].tolist()
+        return distances_at([fields[i] for i in envs.tolist()], xy)
 
     # ------------------------------------------------------------------ stepping
 
@@ -427,7 +428,24 @@ class BatchSim:
 
         Envs that finish are NOT reset here (the vector env does that).
         """
-        a = np.asarray(actions, dtype=np.float64).reshape(self.n, 2)
+        collided = self._advance(np.asarray(actions, dtype=np.float64).reshape(self.n, 2))
+        return self._observe_and_reward(collided)
+
+    def step_one(
+        self, action: npt.ArrayLike
+    ) -> tuple[npt.NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        """:meth:`step` of a one-env simulator (N = 1) with Python scalars: (obs (14,),
+        reward, terminated, truncated, info with scalars), the values of ``step``'s row 0
+        (bit-identical; what :class:`~mapless.sim.env.NavEnv` returns), with less numpy
+        bookkeeping on one-element arrays."""
+        if self.n != 1:
+            raise SimError(f"step_one needs a one-env simulator, this one has {self.n} envs")
+        collided = self._advance(np.asarray(action, dtype=np.float64).reshape(1, 2))
+        return self._observe_and_reward_one(bool(collided[0]))
+
+    def _advance(self, a: F64) -> Bool:
+        """Commands, motion and collisions of one step for actions (N, 2); the robots' new
+        state. Returns which envs collided."""
         n = self.n
         all_envs = self._all_envs
         # With the clearance-cap variant the contract caps each action using the sectors of
@@ -531,7 +549,66 @@ class BatchSim:
         if self.record_trajectories:
             for i in range(n):
                 self.trajectories[i].append((float(self.pose[i, 0]), float(self.pose[i, 1])))
-        return self._observe_and_reward(collided)
+        return collided
+
+    def _observe_and_reward_one(
+        self, collided: bool
+    ) -> tuple[npt.NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        """:meth:`_observe_and_reward` for N = 1 in Python scalars: the flags kernel's
+        arithmetic (the C library's ``hypot`` through ``np.hypot``), the same reward call on
+        (1,) arrays, and the contract's ``state_from_floats`` (what ``build_state`` calls)
+        given that distance."""
+        envs = self._all_envs
+        self.sensing.observe(envs, self.scan(envs), reset=False)
+        prev_distance = self.distance
+        gx, gy = self.goal[0].tolist()
+        x, y, yaw = self.odom[0].tolist()
+        d = float(np.hypot(gx - x, gy - y))
+        steps = int(self.steps[0])
+        reached = d <= float(self.config.goal_tolerance_m)
+        collided = collided and not reached
+        timed_out = steps >= self.max_steps and not reached and not collided
+        outcome = (
+            Outcome.GOAL if reached else Outcome.COLLISION if collided else
+            Outcome.TIMEOUT if timed_out else Outcome.RUNNING
+        )  # fmt: skip
+        distance = np.array([d])
+        self.distance = distance
+        prev_geo = geo = None
+        if self.geodesic:
+            prev_geo = self.geo_distance
+            geo = self._geodesic_distance(envs)
+            self.geo_distance = geo
+        sectors = self.sensing.sectors
+        reward = self.reward_fn(
+            RewardInputs(
+                prev_distance=prev_distance,
+                distance=distance,
+                reached=np.array([reached]),
+                collided=np.array([collided]),
+                timed_out=np.array([timed_out]),
+                steps=self.steps,
+                max_steps=self.max_steps,
+                min_range=np.minimum.reduce(sectors, axis=1, dtype=np.float64),
+                step_length=self.step_length,
+                prev_geodesic=prev_geo,
+                geodesic=geo,
+            )
+        )
+        self.ep_return += reward
+        pl, pr = self.prev_action[0].tolist()
+        obs = state_from_floats(sectors[0].tolist(), x, y, yaw, gx, gy, pl, pr, self.contract, d)
+        if self.history is not None:
+            obs = self.history.push(obs[None])[0]
+        info = {
+            "episode_outcome": int(outcome),
+            "episode_return": self.ep_return.item(0),
+            "episode_length": steps,
+            "goal_distance": d,
+            "is_success": reached,
+            "collision": collided,
+        }
+        return obs, reward.item(0), reached or collided, timed_out, info
 
     def _observe_and_reward(
         self, collided: Bool

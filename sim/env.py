@@ -33,17 +33,6 @@ def _spaces(sim: BatchSim) -> tuple[spaces.Box[np.float32], spaces.Box[np.float3
     return obs, act
 
 
-def _scalar_info(info: dict[str, Any], i: int) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in info.items():
-        if type(v) is np.ndarray and v.dtype != object:
-            out[k] = v.item(i)  # the Python scalar, as v[i].item()
-            continue
-        item = v[i]
-        out[k] = item.item() if isinstance(item, np.generic) else item
-    return out
-
-
 class NavEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
     """Mapless navigation, one world. Observation: the contract's 14-dim state.
 
@@ -94,14 +83,8 @@ class NavEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
     ) -> tuple[npt.NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         if not self._started:
             raise SimError("call reset() before step()")
-        obs, reward, terminated, truncated, info = self.sim.step(np.asarray(action).reshape(1, 2))
-        return (
-            obs[0],
-            float(reward[0]),
-            bool(terminated[0]),
-            bool(truncated[0]),
-            _scalar_info(info, 0),
-        )
+        # BatchSim.step's row 0 as Python scalars, without its one-element array bookkeeping
+        return self.sim.step_one(action)
 
     def render(self) -> npt.NDArray[np.uint8] | None:
         if self.render_mode != "rgb_array":

@@ -127,6 +127,23 @@ def distance_at(f: GoalField, x: float, y: float) -> float:
     return d
 
 
+def distances_at(fields: list[GoalField | None], xy: list[list[float]]) -> F64:
+    """:func:`distance_at` of ``fields[k]`` at ``xy[k]`` for every k (NaN where the field
+    is None): the simulator's per-step call for a batch, the kernel looked up once."""
+    lookup = _kernel("lookup")
+    out = np.full(len(fields), np.nan)
+    for k, f in enumerate(fields):
+        if f is None:
+            continue
+        x, y = xy[k]
+        ox, oy = f.origin
+        d = lookup(f.lengths, ox, oy, f.res, x, y, WINDOW)
+        if d != d:  # as distance_at
+            d = lookup(f.lengths, ox, oy, f.res, x, y, 3 * WINDOW)
+        out[k] = d
+    return out
+
+
 def clear_grid(layout: Layout, radius_m: float) -> tuple[Bool, float]:
     """The coarse grid of cells where a disk of ``radius_m`` is clear, and its cell size."""
     factor = max(1, round(FIELD_RES_M / layout.grid_res))
@@ -166,4 +183,4 @@ def goal_field(layout: Layout, goal: npt.ArrayLike, radius_m: float) -> GoalFiel
     return GoalField(lengths, (ox, oy), res)
 
 
-__all__ = ["FIELD_RES_M", "GoalField", "clear_grid", "distance_at", "goal_field"]
+__all__ = ["FIELD_RES_M", "GoalField", "clear_grid", "distance_at", "distances_at", "goal_field"]

@@ -14,6 +14,8 @@ import numpy as np
 import numpy.typing as npt
 
 from mapless.sim.errors import SimError
+from mapless.sim.gridkernels import stamp_obstacles
+from mapless.sim.kernels import use_numba
 
 F64 = npt.NDArray[np.float64]
 Bool = npt.NDArray[np.bool_]
@@ -183,10 +185,15 @@ class Layout:
             return self._clear_cache[key]
         if self.polygons or len(self.circles):
             clear = self.free.copy()
-            for poly in self.polygons:
-                self._stamp(clear, poly, None, radius)
-            for c in self.circles:
-                self._stamp(clear, None, c, radius)
+            if use_numba():  # the same cells, in one compiled call (sim/gridkernels.py)
+                stamp_obstacles(
+                    clear, self.polygons, self.circles, radius, self.grid_origin, self.grid_res
+                )
+            else:
+                for poly in self.polygons:
+                    self._stamp(clear, poly, None, radius)
+                for c in self.circles:
+                    self._stamp(clear, None, c, radius)
         else:
             clear = ~dilate(~self.free, radius, self.grid_res)
         self._clear_cache[key] = clear
@@ -250,12 +257,17 @@ def visible_edges(edges: F64, polys: list[F64], bounds: tuple[float, float, floa
     nx, ny = ey / ln, -ex / ln  # outward normal (free side on the right)
     hidden = np.ones(edges.shape[0], dtype=bool)
     xmin, ymin, xmax, ymax = bounds
+    # points_in_polygons(pts, polys) for the three sample points, the polygons' edges built once
+    poly_edges = [_edges_of(ccw(p)) for p in polys]
+    sizes = [e.shape[0] for e in poly_edges]
+    all_edges = np.concatenate(poly_edges) if polys else np.zeros((0, 4))
     for u in (0.02, 0.5, 0.98):
         px = edges[:, 0] + u * ex + 1e-4 * nx
         py = edges[:, 1] + u * ey + 1e-4 * ny
         pts = np.stack([px, py], axis=1)
         out = (px < xmin) | (px > xmax) | (py < ymin) | (py > ymax)
-        hidden &= out | points_in_polygons(pts, polys)
+        inside = _inside_edges(pts, all_edges, sizes) if polys else np.zeros(pts.shape[0], bool)
+        hidden &= out | inside
     return edges[~hidden]
 
 

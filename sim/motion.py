@@ -23,6 +23,7 @@ import numpy.typing as npt
 
 from mapless.runtime.profiles import RobotProfile
 from mapless.sim.kernels import motion_compiled, use_numba
+from mapless.sim.randkernels import motion_noisy_compiled
 from mapless.sim.world import circumscribed_radius
 
 F64 = npt.NDArray[np.float64]
@@ -95,6 +96,9 @@ class Motion:
         self.body_radius = np.full(n, circumscribed_radius(robot))
         #: no wheel noise, slip or scaling, and numba: every batch size runs the kernel
         self.kernel_path = odom_is_truth and not wheel_noise and use_numba()
+        #: numba: the array path (:meth:`substeps`) runs its compiled kernel
+        self.compiled = use_numba()
+        self._ones2 = np.ones((n, 2))
 
     @property
     def scalar_path(self) -> bool:
@@ -154,6 +158,8 @@ class Motion:
             if needed), v and w as integrated, and the true v, w (K, N).
         """
         n = self.n
+        if self.compiled:  # the same operations per env in one call (sim/randkernels.py)
+            return self._substeps_noisy(wheels, pose, odom, radps, dt, dts, t, noise_f, slip)
         limit = self.true_max_wheel[:, None]
         target = np.minimum(np.maximum(radps * self.true_radius[:, None], -limit), limit)
         accel = self.true_accel[None, :, None]
@@ -195,6 +201,31 @@ class Motion:
             speeds = np.stack([v[:, :n], w[:, :n], v[:, n:], w[:, n:]], axis=1)  # (K, 4, N)
             v_true, w_true = v[:, :n], w[:, :n]
         return wheel_end, poses, odoms, speeds, v, w, v_true, w_true
+
+    def _substeps_noisy(
+        self,
+        wheels: F64,
+        pose: F64,
+        odom: F64,
+        radps: F64,
+        dt: F64,
+        dts: F64,
+        t: F64,
+        noise_f: npt.NDArray[np.floating[Any]],
+        slip: npt.NDArray[np.floating[Any]],
+    ) -> tuple[F64, F64, F64, F64 | None, F64, F64, F64, F64]:
+        """:meth:`substeps` through the compiled kernel (the same results)."""
+        wheel_end, poses, odoms, speeds = motion_noisy_compiled(
+            wheels, pose, odom, radps, self.true_radius, self.true_max_wheel, self.true_accel,
+            self.true_sep, self.robot.wheel_separation_m,
+            self.robot.wheel_radius_m / self.true_radius,
+            np.ascontiguousarray(noise_f if self.wheel_noise else self._ones2),
+            np.ascontiguousarray(1.0 - slip), dt, dts, t.shape[0] - 1,
+        )  # fmt: skip
+        v_true, w_true = speeds[:, 0], speeds[:, 1]
+        if self.odom_is_truth:  # as the array path: odometry is the true motion, no speeds
+            return wheel_end, poses, poses, None, v_true, w_true, v_true, w_true
+        return wheel_end, poses, odoms, speeds, v_true, w_true, v_true, w_true
 
     def substeps_one(
         self, wheels: F64, pose: F64, radps: F64, dt: F64, dts: F64, k: int

@@ -34,6 +34,7 @@ class StepNoise:
         self.buf = np.zeros((n_envs, chunk, *shape), dtype=np.float32)
         self.cursor = np.full(n_envs, chunk, dtype=np.int64)
         self.gens: list[np.random.Generator | None] = [None] * n_envs
+        self._rows = np.arange(n_envs)
 
     def seed(self, i: int, seed: int) -> None:
         """Restart env i's stream from ``seed``."""
@@ -41,14 +42,29 @@ class StepNoise:
         self.cursor[i] = self.chunk
 
     def take(self, envs: npt.NDArray[np.int64]) -> npt.NDArray[np.float32]:
-        """The next draw of each env in ``envs``: (len(envs), *shape)."""
+        """The next draw of each env in ``envs`` (distinct env indices): (len(envs), *shape)."""
+        if envs.size == self.n:  # every env (envs is 0..n-1): no gathers of the cursors
+            return self._take_all()
         empty = envs[self.cursor[envs] >= self.chunk]
         for i in empty.tolist():
-            g = self.gens[i]
-            if g is None:
-                g = self.gens[i] = np.random.default_rng(i)
-            self.buf[i] = self.draw(g, (self.chunk, *self.shape))
-            self.cursor[i] = 0
+            self._refill(i)
         out = self.buf[envs, self.cursor[envs]]
         self.cursor[envs] += 1
         return out
+
+    def _take_all(self) -> npt.NDArray[np.float32]:
+        """:meth:`take` of every env."""
+        cursor = self.cursor
+        for i in np.flatnonzero(cursor >= self.chunk).tolist():
+            self._refill(i)
+        out = self.buf[self._rows, cursor]
+        cursor += 1
+        return out
+
+    def _refill(self, i: int) -> None:
+        """Draw env i's next ``chunk`` rows."""
+        g = self.gens[i]
+        if g is None:
+            g = self.gens[i] = np.random.default_rng(i)
+        self.buf[i] = self.draw(g, (self.chunk, *self.shape))
+        self.cursor[i] = 0

@@ -204,6 +204,18 @@ def wavefront(
     return dist[1:-1, 1:-1]
 
 
+def _cell_centers(layout: Layout, flat_index: npt.NDArray[np.intp]) -> F64:
+    """``layout.cell_centers().reshape(-1, 2)[flat_index]`` (the same values), without
+    building the centres of the whole grid."""
+    h, w = layout.free.shape
+    rows, cols = np.divmod(flat_index, w)
+    res = layout.grid_res
+    out = np.empty((flat_index.size, 2))
+    out[:, 0] = (layout.grid_origin[0] + (np.arange(w) + 0.5) * res)[cols]
+    out[:, 1] = (layout.grid_origin[1] + (np.arange(h) + 0.5) * res)[rows]
+    return out
+
+
 class StartGoalSampler:
     """Draws (start pose, goal) pairs for one layout and robot radius."""
 
@@ -223,7 +235,7 @@ class StartGoalSampler:
                 f"layout {layout.name!r} has no free space for a robot of radius "
                 f"{robot_radius_m:.3f} m (+{goals.clearance_margin_m} m margin)"
             )
-        self.centers = layout.cell_centers().reshape(-1, 2)[self.clear_idx]
+        self.centers = _cell_centers(layout, self.clear_idx)
         self.factor = max(1, round(0.1 / layout.grid_res))
         self.coarse = coarsen(self.clear, self.factor)
         # Layouts used for many episodes (paper, easy) cache a coarse (0.2 m) path-length

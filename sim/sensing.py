@@ -28,6 +28,7 @@ from mapless.runtime.contract import (
 )
 from mapless.sim.kernels import scan_compiled, use_numba
 from mapless.sim.noise import StepNoise
+from mapless.sim.randkernels import sensor_model_compiled
 from mapless.sim.randomization import Randomization
 from mapless.sim.raycast import _beam_cos_sin, cast_rays_padded
 from mapless.sim.sensors import SensorConfig
@@ -137,6 +138,19 @@ class Sensing:
             # raycast ranges are >= 0 (np.maximum(out, 0) would return them unchanged)
             np.copyto(out, np.float32(np.inf), where=out > np.float32(s.range_max_m))
             return out
+        if self.compiled and out.dtype == np.float32 and out.flags.c_contiguous:
+            # the same float32 operations per reading, in one call (sim/randkernels.py)
+            return sensor_model_compiled(
+                out,
+                self.range_clip[envs].astype(np.float32) if r.max_range_clip_min_m > 0 else None,
+                self.range_bias[envs].astype(np.float32) if r.range_bias_max_m > 0 else None,
+                self.noise["range_noise"].take(envs) if "range_noise" in self.noise else None,
+                r.range_noise_std_m,
+                s.range_max_m,
+                self.noise["dropout"].take(envs) if "dropout" in self.noise else None,
+                r.dropout_prob,
+                {"nan": np.nan, "inf": np.inf, "zero": 0.0}[r.dropout_value],
+            )
         if r.max_range_clip_min_m > 0:
             out = np.where(out > self.range_clip[envs, None].astype(np.float32), np.inf, out)
         if r.range_bias_max_m > 0:

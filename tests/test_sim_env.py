@@ -58,6 +58,13 @@ def test_same_seed_same_episode_and_different_seed_differs() -> None:
     [
         {"scenario": "paper"},
         {"scenario": "procedural", "randomization": "training", "moving_obstacles": 2},
+        # make train's recipe (--recipe transfer): geodesic reward, frontal sensor
+        {
+            "scenario": "procedural",
+            "randomization": "training",
+            "reward": "geodesic",
+            "sensor": "lds01_frontal",
+        },
     ],
 )
 def test_single_and_batched_envs_agree_exactly(config: dict) -> None:
@@ -66,21 +73,25 @@ def test_single_and_batched_envs_agree_exactly(config: dict) -> None:
     actions = rng.uniform(0.0, 1.0, size=(steps, n, 2)).astype(np.float32)
     venv = make_vec_env(num_envs=n, **config)
     obs, _ = venv.reset(seed=seed)
-    v_obs, v_rew, v_term, v_trunc = [obs], [], [], []
+    v_obs, v_rew, v_term, v_trunc, v_info = [obs], [], [], [], []
     for t in range(steps):
-        obs, rew, term, trunc, _info = venv.step(actions[t])
+        obs, rew, term, trunc, info = venv.step(actions[t])
         v_obs.append(obs)
         v_rew.append(rew)
         v_term.append(term)
         v_trunc.append(trunc)
+        v_info.append(info)
     v_obs_a = np.array(v_obs)
     for i in range(n):
         env = make_env(**config)
         obs, _ = env.reset(seed=seed + i)
         s_obs = [obs]
         for t in range(steps):
-            obs, rew, term, trunc, _info = env.step(actions[t, i])
+            obs, rew, term, trunc, info = env.step(actions[t, i])
             assert rew == v_rew[t][i] and term == v_term[t][i] and trunc == v_trunc[t][i]
+            assert type(rew) is float and type(term) is bool and type(trunc) is bool
+            for key, value in info.items():  # Python scalars equal to the batch's row
+                assert value == v_info[t][key][i] and type(value) is type(v_info[t][key][i].item())
             if term or trunc:
                 obs, _ = env.reset()
             s_obs.append(obs)

@@ -164,3 +164,117 @@ def test_batched_sectors_with_mixed_rows_equal_the_per_scan_path() -> None:
         np.testing.assert_array_equal(batch.blind[i], one.blind, err_msg=f"row {i}")
         assert bool(batch.fault[i]) == one.fault
     assert batch.fault[1] and batch.fault[2] and not batch.fault[0]
+
+
+@pytest.mark.parametrize("radius", [0.184, 0.3])
+def test_compiled_clear_grid_marks_the_cells_of_the_numpy_stamps(
+    radius: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Layout.clear through sim/gridkernels.py equals the per-obstacle numpy stamps exactly
+    (polygons and circles, cells on both sides of every inflated boundary)."""
+    import dataclasses
+
+    from mapless.sim.scenarios import easy_layout
+
+    layouts = [paper_layout(), easy_layout(), *(procedural_layout(s) for s in (3, 11, 1_000_007))]
+    for layout in layouts:
+        grids = {}
+        for kernel in ("numpy", "numba"):
+            monkeypatch.setenv("MAPLESS_SIM_KERNEL", kernel)
+            fresh = dataclasses.replace(layout, _clear_cache={})  # nothing cached
+            grids[kernel] = fresh.clear(radius)
+        assert np.array_equal(grids["numpy"], grids["numba"]), layout.name
+        assert 0.2 < grids["numba"].mean() < 0.95  # obstacles removed cells, free space stays
+
+
+def test_sampler_centres_are_the_layout_cell_centres() -> None:
+    layout = procedural_layout(5)
+    sampler = sampling.StartGoalSampler(layout, 0.134, sampling.GoalSpec())
+    expected = layout.cell_centers().reshape(-1, 2)[sampler.clear_idx]
+    assert np.array_equal(sampler.centers, expected)
+
+
+def _randomized_sims(n: int, options: dict) -> tuple:
+    """Two identically seeded simulators with the given randomization (numba on both)."""
+    from mapless.sim.config import SimConfig
+    from mapless.sim.core import BatchSim
+
+    sims = []
+    for _ in range(2):
+        sim = BatchSim(SimConfig.from_kwargs("paper", randomization=options), n)
+        for i in range(n):
+            sim.seed_env(i, np.random.default_rng(100 + i))
+        sims.append(sim)
+    return tuple(sims)
+
+
+@pytest.mark.parametrize("dropout_value", ["nan", "inf", "zero"])
+def test_compiled_sensor_model_equals_the_array_code(dropout_value: str) -> None:
+    """The randomized sensor model (clip, bias, noise, range limit, dropout) of
+    sim/randkernels.py gives the float32 bits of the numpy version."""
+    options = {
+        "range_noise_std_m": 0.05,
+        "range_bias_max_m": 0.05,
+        "dropout_prob": 0.1,
+        "dropout_value": dropout_value,
+        "max_range_clip_min_m": 1.0,
+    }
+    n, rng = 6, np.random.default_rng(8)
+    compiled, plain = _randomized_sims(n, options)
+    plain.sensing.compiled = False
+    for sim in (compiled, plain):
+        sim.sensing.range_clip[:] = np.linspace(1.0, 3.5, n)
+        sim.sensing.range_bias[:] = np.linspace(-0.05, 0.05, n)
+    beams = compiled.sensor.n_beams
+    envs = np.arange(n)
+    for step in range(40):  # past the noise streams' refills
+        ranges = rng.uniform(0.0, 4.0, (n, beams)).astype(np.float32)
+        ranges[:, ::17] = np.inf
+        ranges[:, 5::23] = 0.001  # noise pushes some below zero
+        sub = envs if step % 2 else envs[[1, 4]]  # all envs and a reset's subset
+        a = compiled.sensing.sensor_model(ranges[sub].copy(), sub)
+        b = plain.sensing.sensor_model(ranges[sub].copy(), sub)
+        assert a.dtype == b.dtype == np.float32
+        np.testing.assert_array_equal(a, b)
+    assert np.isinf(a).any() and (a == 0).any()  # the range limit and max(r, 0) both acted
+    assert np.isnan(a).any() == (dropout_value == "nan")
+
+
+@pytest.mark.parametrize("odom_is_truth", [False, True])
+def test_compiled_noisy_motion_equals_the_array_code(odom_is_truth: bool) -> None:
+    """Wheel noise, slip and scaled robots: the kernel of sim/randkernels.py against the
+    numpy motion model (true poses, odometry, speeds, wheels)."""
+    from mapless.runtime.profiles import load_profile
+    from mapless.sim.motion import Motion
+
+    robot = load_profile("turtlebot3_burger")
+    n, k = 48, 4
+    rng = np.random.default_rng(9)
+    motions = [Motion(robot, n, odom_is_truth=odom_is_truth, wheel_noise=True) for _ in range(2)]
+    motions[1].compiled = False
+    for i in range(n):
+        scale = 1.0 if odom_is_truth else float(rng.uniform(0.95, 1.05))
+        for m in motions:
+            m.set_robot(i, robot.scaled(scale), 0.14 * scale)
+    for _ in range(4):
+        wheels = rng.uniform(-0.22, 0.22, (n, 2))
+        pose = np.column_stack([rng.uniform(-3, 3, (n, 2)), rng.uniform(-math.pi, math.pi, n)])
+        odom = pose + (0.0 if odom_is_truth else rng.normal(0, 0.05, (n, 3)))
+        radps = rng.uniform(-8.0, 8.0, (n, 2))
+        dt = 0.2 * (1.0 + rng.uniform(-0.1, 0.1, n))
+        dts = dt / k
+        t = (np.arange(k + 1, dtype=np.float64)[:, None] * dts[None, :])[..., None]
+        noise_f = (1.0 + 0.05 * rng.standard_normal((n, 2), dtype=np.float32)).astype(np.float32)
+        slip = np.zeros((n, 2)) if odom_is_truth else 0.05 * rng.random((n, 2), np.float32)
+        out = [m.substeps(wheels, pose, odom, radps, dt, dts, t, noise_f, slip) for m in motions]
+        (
+            (end_k, poses_k, odoms_k, speeds_k, *_, vt_k, wt_k),
+            (end, poses, odoms, speeds, *_, vt, wt),
+        ) = out
+        for got, want in ((end_k, end), (poses_k, poses), (odoms_k, odoms), (vt_k, vt), (wt_k, wt)):
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        if odom_is_truth:
+            assert speeds_k is None and speeds is None and odoms_k is poses_k
+        else:
+            np.testing.assert_allclose(speeds_k, speeds, rtol=0, atol=1e-12)
+            assert np.abs(odoms_k[-1] - poses_k[-1]).max() > 1e-3  # slip: odometry drifts
