@@ -48,6 +48,10 @@ class SimConfig:
         goal_tolerance_m: the goal is reached within this distance (paper: d_g = 0.2 m).
         min_goal_distance_m, max_goal_distance_m: straight-line start-goal distance range.
         max_path_ratio: goals need a collision-free path ≤ this × the straight line.
+        hard_goal_fraction: training option: this fraction of the episodes draws its start
+            and goal from the hard class of :mod:`mapless.sim.hardgoals` (goal out of line of
+            sight, path ratio ≥ ``hard_min_path_ratio``); 0 (default): uniform sampling.
+        hard_min_path_ratio: the hard class's smallest geodesic / straight-line ratio.
         randomization: domain randomization ("off", "training", dict or Randomization).
         moving_obstacles: number of moving pillars per episode (0 = none).
         moving_obstacle_speed_mps, moving_obstacle_radius_m: their speed and size.
@@ -75,6 +79,8 @@ class SimConfig:
     min_goal_distance_m: float | None = None
     max_goal_distance_m: float | None = None
     max_path_ratio: float = 1.5
+    hard_goal_fraction: float = 0.0
+    hard_min_path_ratio: float = 1.2
     randomization: Any = None
     moving_obstacles: int = 0
     moving_obstacle_speed_mps: float = 0.2
@@ -96,6 +102,13 @@ class SimConfig:
             raise SimError(f"episodes_per_layout must be >= 1, got {self.episodes_per_layout}")
         if self.substeps < 1:
             raise SimError(f"substeps must be >= 1, got {self.substeps}")
+        if not 0.0 <= self.hard_goal_fraction <= 1.0:
+            raise SimError(f"hard_goal_fraction must be in [0, 1], got {self.hard_goal_fraction}")
+        if not 1.0 <= self.hard_min_path_ratio <= self.max_path_ratio:
+            raise SimError(
+                "hard_min_path_ratio must be in [1, max_path_ratio "
+                f"{self.max_path_ratio}], got {self.hard_min_path_ratio}"
+            )
         defaults = SCENARIO_DEFAULTS[self.scenario]
         for key, value in defaults.items():
             if getattr(self, key) is None:

@@ -50,6 +50,7 @@ from mapless.sim.collisions import Collisions
 from mapless.sim.config import SimConfig
 from mapless.sim.errors import SimError
 from mapless.sim.geodesic import GoalField, distance_at, goal_field
+from mapless.sim.hardgoals import sample_hard
 from mapless.sim.kernels import flags_kernel, use_numba
 from mapless.sim.layout import Layout
 from mapless.sim.motion import Motion, integrate, integrate_substeps
@@ -96,7 +97,7 @@ I64 = npt.NDArray[np.int64]
 Bool = npt.NDArray[np.bool_]
 
 # indices into the per-reset seed vector
-_S_LAYOUT, _S_STARTGOAL, _S_MOVING, _S_EPISODE = 0, 1, 2, 3
+_S_LAYOUT, _S_STARTGOAL, _S_MOVING, _S_EPISODE, _S_HARD = 0, 1, 2, 3, 4
 _EPISODE_OPTIONS = (
     "range_bias_max_m",
     "max_range_clip_min_m",
@@ -331,9 +332,18 @@ class BatchSim:
                 start = layout.from_map_frame(*start)
             if goal is not None:
                 goal = layout.from_map_frame(*goal)[:2]
-        start_pose, goal_xy = sampler.sample(
-            np.random.default_rng(int(seeds[_S_STARTGOAL])), start=start, goal=goal
-        )
+        rng_pair = np.random.default_rng(int(seeds[_S_STARTGOAL]))
+        pair = None
+        if (
+            c.hard_goal_fraction > 0.0
+            and start is None
+            and goal is None
+            and np.random.default_rng(int(seeds[_S_HARD])).random() < c.hard_goal_fraction
+        ):
+            pair = sample_hard(sampler, rng_pair, c.hard_min_path_ratio)
+        if pair is None:
+            pair = sampler.sample(rng_pair, start=start, goal=goal)
+        start_pose, goal_xy = pair
         world = self.world.build(
             layout, sampler, true_robot, scale, start_pose, self.world.worlds[i]
         )

@@ -47,6 +47,10 @@ class TrainConfig:
             gives the same sectors as ``lds01`` (360 beams) at about twice the speed.
         episodes_per_layout: procedural training envs keep their layout for this many
             episodes (new start and goal each time): fewer layout builds per step.
+        hard_goal_fraction: hard-case sampling (training envs only): this fraction of the
+            training episodes has its goal out of line of sight with a path ratio (geodesic /
+            straight line) of at least hard_min_path_ratio (mapless.sim.hardgoals); 0: uniform.
+        hard_min_path_ratio: smallest path ratio of a hard-case episode.
         sim_workers: training env worker processes (2: half the worlds on the second core;
             identical results).
         final_eval_episodes: held-out episodes evaluated at the end (0: skip).
@@ -79,6 +83,8 @@ class TrainConfig:
     reward: str = "shaped"
     sensor: str = "lds01"
     episodes_per_layout: int = 1
+    hard_goal_fraction: float = 0.0
+    hard_min_path_ratio: float = 1.2
     sim_workers: int = 1
     final_eval_episodes: int = 200
     final_eval_maps: bool = False

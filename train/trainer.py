@@ -125,6 +125,9 @@ def _env_kwargs(config: TrainConfig, training: bool = True) -> dict[str, Any]:
         kwargs["randomization"] = "training"
     if training and config.episodes_per_layout > 1:
         kwargs["episodes_per_layout"] = config.episodes_per_layout
+    if training and config.hard_goal_fraction > 0:
+        kwargs["hard_goal_fraction"] = config.hard_goal_fraction
+        kwargs["hard_min_path_ratio"] = config.hard_min_path_ratio
     if training and config.sim_workers > 1:
         kwargs["num_workers"] = config.sim_workers
     return kwargs
