@@ -99,14 +99,21 @@ def pairs(config: SimConfig, n: int, seed: int) -> tuple[np.ndarray, np.ndarray,
 
 
 def hard_fraction(config: SimConfig, n: int, seed: int) -> float:
-    starts, goals, names = pairs(config, n, seed)
+    """The fraction of the first episodes of ``n`` envs that are in the hard class (ratio 1.2)."""
+    from mapless.sim.env import NavVecEnv
+
+    env = NavVecEnv(n, config)
+    env.reset(seed=seed)
+    sim = env.sim
     hard = 0
-    for s, g, name in zip(starts, goals, names, strict=True):
-        layout = procedural_layout(int(name.split("-")[1]))
-        sampler = StartGoalSampler(layout, RADIUS, GOALS)
-        f = goal_field(layout, s, RADIUS)
-        ratio = distance_at(f, float(g[0]), float(g[1])) / math.hypot(*(g - s)) if f else 1.0
-        hard += ratio >= 1.2 and not line_of_sight(sampler.clear, layout, s, g)
+    for i in range(n):
+        sampler = sim.world.worlds[i].sampler
+        s, g = sim.pose[i, :2], sim.goal[i]
+        f = goal_field(sampler.layout, s, sampler.radius)
+        assert f is not None
+        ratio = distance_at(f, float(g[0]), float(g[1])) / math.hypot(*(g - s))
+        hard += ratio >= 1.2 and not line_of_sight(sampler.clear, sampler.layout, s, g)
+    env.close()
     return hard / n
 
 
