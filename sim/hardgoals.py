@@ -22,6 +22,7 @@ drawn exactly as before (tested).
 from __future__ import annotations
 
 import math
+import weakref
 
 import numpy as np
 import numpy.typing as npt
@@ -30,6 +31,7 @@ from mapless.sim.geodesic import GoalField, distance_at, goal_field
 from mapless.sim.sampling import StartGoalSampler, line_of_sight
 
 F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
 
 #: Starts tried per hard draw before the episode falls back to the uniform sampler.
 START_TRIES = 6
@@ -46,19 +48,41 @@ def path_ratio(field: GoalField, start: F64, goal: F64) -> float:
     return distance_at(field, float(start[0]), float(start[1])) / d
 
 
-def _candidate_ratios(sampler: StartGoalSampler, field: GoalField, s_xy: F64) -> tuple[F64, F64]:
-    """Approximate geodesic and straight-line distances from the start to every clear cell
-    centre of the sampler (vectorized: the field's cell length plus the offset to its centre)."""
+#: per sampler: the field-grid cell (row, col) of each clear cell centre and its offset (m)
+_CELLS: weakref.WeakKeyDictionary[StartGoalSampler, tuple[I64, I64, F64]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _field_cells(sampler: StartGoalSampler, field: GoalField) -> tuple[I64, I64, F64]:
+    cached = _CELLS.get(sampler)
+    if cached is None or cached[0].size != sampler.centers.shape[0]:
+        pts = sampler.centers
+        ox, oy = field.origin
+        res = field.res
+        h, w = field.lengths.shape
+        r = np.clip(np.floor((pts[:, 1] - oy) / res).astype(np.int64), 0, h - 1)
+        c = np.clip(np.floor((pts[:, 0] - ox) / res).astype(np.int64), 0, w - 1)
+        off = np.hypot(pts[:, 0] - (ox + (c + 0.5) * res), pts[:, 1] - (oy + (r + 0.5) * res))
+        cached = (r, c, np.asarray(off, dtype=np.float64))
+        _CELLS[sampler] = cached
+    return cached
+
+
+def _candidates(sampler: StartGoalSampler, field: GoalField, s_xy: F64, min_ratio: float) -> I64:
+    """Indices of the sampler's clear cell centres in the distance range whose approximate
+    path ratio from the start (the field's cell length plus the offset to the cell centre,
+    over the straight line) is in [min_ratio, 1.02 × max_path_ratio]; the exact tests of
+    :func:`sample_hard` decide."""
+    g = sampler.goals
     pts = sampler.centers
-    ox, oy = field.origin
-    res = field.res
-    h, w = field.lengths.shape
-    r = np.clip(np.floor((pts[:, 1] - oy) / res).astype(np.int64), 0, h - 1)
-    c = np.clip(np.floor((pts[:, 0] - ox) / res).astype(np.int64), 0, w - 1)
-    off = np.hypot(pts[:, 0] - (ox + (c + 0.5) * res), pts[:, 1] - (oy + (r + 0.5) * res))
-    geo = field.lengths[r, c] * res + off
     eucl = np.hypot(pts[:, 0] - s_xy[0], pts[:, 1] - s_xy[1])
-    return np.asarray(geo, dtype=np.float64), np.asarray(eucl, dtype=np.float64)
+    near = np.flatnonzero((eucl >= g.min_distance_m + 0.05) & (eucl <= g.max_distance_m - 0.05))
+    r, c, off = _field_cells(sampler, field)
+    geo = field.lengths[r[near], c[near]] * field.res + off[near]
+    ratio = geo / eucl[near]
+    keep = (ratio >= min_ratio) & (ratio <= g.max_path_ratio * 1.02)
+    return np.asarray(near[keep], dtype=np.int64)
 
 
 def sample_hard(
@@ -78,16 +102,7 @@ def sample_hard(
         field = goal_field(sampler.layout, s_xy, sampler.radius)
         if field is None:
             continue
-        geo, eucl = _candidate_ratios(sampler, field, s_xy)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ratio = geo / eucl
-        # a small margin on both sides: the exact tests below decide
-        pick = np.flatnonzero(
-            (eucl >= lo)
-            & (eucl <= hi)
-            & (ratio >= min_path_ratio)
-            & (ratio <= g.max_path_ratio * 1.02)
-        )
+        pick = _candidates(sampler, field, s_xy, min_path_ratio)
         if pick.size == 0:
             continue
         for k in rng.choice(pick, size=min(GOAL_TRIES, pick.size), replace=False):
