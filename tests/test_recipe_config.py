@@ -24,6 +24,7 @@ def test_transfer_recipe_differs_from_the_defaults_only_where_it_says() -> None:
     assert config.reward == "geodesic" and default.reward == "shaped"
     assert config.scenario == "procedural" and default.scenario == "paper"
     assert config.domain_randomization and not default.domain_randomization
+    assert config.hard_goal_fraction == 0.4 and default.hard_goal_fraction == 0.0
     named = set(RECIPES["transfer"]) - {"model", "ppo"}
     for key, value in default.to_dict().items():
         if key not in named and key not in ("model", "ppo"):

@@ -19,6 +19,7 @@ RECIPES: dict[str, dict[str, Any]] = {
     "transfer": {
         "scenario": "procedural",
         "reward": "geodesic",
+        "hard_goal_fraction": 0.4,
         "domain_randomization": True,
         "sensor": "lds01_frontal",
         "sim_workers": 2,
