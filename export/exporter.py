@@ -36,11 +36,14 @@ from mapless.export.parity import (
     ParityReport,
     check_parity,
 )
+from mapless.export.recurrent import check_recurrent_parity
 from mapless.export.sources import SOURCES, collect_sources
 from mapless.runtime import onnx_policy as op
 from mapless.runtime.atomic import atomic_write
 from mapless.runtime.contract import STATE_DIM, Contract
 from mapless.runtime.errors import MaplessError
+from mapless.runtime.memory import HIDDEN_INPUT_NAME, HIDDEN_OUTPUT_NAME
+from mapless.runtime.recurrent_policy import RecurrentOnnxPolicy
 
 logger = logging.getLogger(__name__)
 
@@ -96,28 +99,35 @@ def _quiet_torch_export() -> Iterator[None]:
 
 
 def module_to_onnx(
-    module: nn.Module, opset: int = OPSET, obs_dim: int = STATE_DIM
+    module: nn.Module, opset: int = OPSET, obs_dim: int = STATE_DIM, hidden: int = 0
 ) -> onnx.ModelProto:
     """Export ``module`` (obs (B, obs_dim) → action (B, 2)) to an in-memory ONNX model.
 
     ``obs_dim`` is the contract's :attr:`~mapless.runtime.contract.Contract.obs_dim` (14, or
-    14·k for the history variant).
+    14·k for the history variant). With ``hidden`` (the contract's ``recurrent`` variant) the
+    module maps (obs, h_in (B, hidden)) → (action, h_out (B, hidden)) and the graph has those
+    two inputs and outputs.
 
     Raises:
         ExportError: the exporter failed, the opset is not the pinned one, the graph has
             external data, or its inputs/outputs are not ``obs`` [batch, 14] → ``action``.
     """
     module = module.eval()
-    example = (torch.zeros(2, obs_dim, dtype=torch.float32),)
+    example: tuple[torch.Tensor, ...] = (torch.zeros(2, obs_dim, dtype=torch.float32),)
     batch = torch.export.Dim("batch", min=1)
+    inputs, outputs = [op.INPUT_NAME], [op.OUTPUT_NAME]
+    if hidden:
+        example += (torch.zeros(2, hidden, dtype=torch.float32),)
+        inputs.append(HIDDEN_INPUT_NAME)
+        outputs.append(HIDDEN_OUTPUT_NAME)
     try:
         with _quiet_torch_export(), torch.no_grad():
             program = torch.onnx.export(
                 module,
                 example,
-                input_names=[op.INPUT_NAME],
-                output_names=[op.OUTPUT_NAME],
-                dynamic_shapes=({0: batch},),
+                input_names=inputs,
+                output_names=outputs,
+                dynamic_shapes=tuple({0: batch} for _ in example),
                 opset_version=opset,
                 dynamo=True,
                 external_data=False,
@@ -172,9 +182,13 @@ def verify_file(
     min_states: int = MIN_STATES,
     intra_op_threads: int = 1,
 ) -> ParityReport:
-    """Load ``path`` as the runtime does and compare it with ``module`` on every source."""
-    policy = op.OnnxPolicy(path, contract=contract, intra_op_threads=intra_op_threads)
+    """Load ``path`` as the runtime does and compare it with ``module`` on every source (a
+    recurrent policy over sequences, :mod:`mapless.export.recurrent`)."""
     states = collect_sources(contract, n_states, seed, sources, bags)
+    if contract.recurrent:
+        recurrent = RecurrentOnnxPolicy(path, contract, intra_op_threads=intra_op_threads)
+        return check_recurrent_parity(module, recurrent, states, tolerance, large_batch, min_states)
+    policy = op.OnnxPolicy(path, contract=contract, intra_op_threads=intra_op_threads)
     return check_parity(module, policy, states, tolerance, large_batch, min_states)
 
 
@@ -204,7 +218,7 @@ def export_module(
     if target.is_dir():
         raise ExportError(f"output {target} is a directory; expected a .onnx file path")
     target.parent.mkdir(parents=True, exist_ok=True)
-    model = module_to_onnx(module, obs_dim=contract.obs_dim)
+    model = module_to_onnx(module, obs_dim=contract.obs_dim, hidden=contract.recurrent)
     entries = md.build_metadata(
         contract=contract,
         exporter=EXPORTER,
@@ -254,11 +268,17 @@ class LoadedCheckpoint:
     def provenance(self) -> dict[str, Any]:
         ckpt = self.checkpoint
         model_config = dict(ckpt.get("model_config", {}))
+        hidden = model_config.get("recurrent", 0)
+        actor = (
+            f"encoder -> GRUCell(h_in, {hidden}) = h_out -> actor([encoder, h_out])"
+            if hidden
+            else f"actor ({model_config.get('arch', '?')})"
+        )
         return {
             "graph": (
                 "obs -> ObsNormalizer clip((obs - mean) / sqrt(var + eps), "
-                f"+-{model_config.get('obs_clip', '?')}) -> actor "
-                f"({model_config.get('arch', '?')}) -> clamp(mean, -1, 1) -> action"
+                f"+-{model_config.get('obs_clip', '?')}) -> {actor} -> clamp(mean, -1, 1) "
+                "-> action"
             ),
             "architecture": {
                 "module": type(self.module).__name__,

@@ -65,6 +65,13 @@ def utc_now() -> str:
     return dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
 
 
+def _hidden_note(contract: Contract, name: str, what: str) -> str:
+    """The recurrent variant's second input/output, for the ``mapless.input/output`` text."""
+    if not contract.recurrent:
+        return ""
+    return f"; {name}: float32 [batch, {contract.recurrent}], {what}"
+
+
 def build_metadata(
     *,
     contract: Contract,
@@ -95,8 +102,10 @@ def build_metadata(
             "the contract's state"
             if contract.history == 1
             else f"the contract's last {contract.history} states, oldest first"
-        ),
-        op.KEY_OUTPUT: f"{op.OUTPUT_NAME}: float32 [batch, {ACTION_DIM}] in [-1, 1], (left, right)",
+        )
+        + _hidden_note(contract, "h_in", "the hidden state (zeros at the start of a run)"),
+        op.KEY_OUTPUT: f"{op.OUTPUT_NAME}: float32 [batch, {ACTION_DIM}] in [-1, 1], (left, right)"
+        + _hidden_note(contract, "h_out", "the next step's h_in"),
         op.KEY_GRAPH: graph,
         op.KEY_ARCHITECTURE: canonical_json(dict(architecture)),
         op.KEY_PARAMETER_COUNT: str(int(parameter_count)),

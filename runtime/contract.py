@@ -38,6 +38,7 @@ from mapless.runtime.commands import (
 )
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.history import check_history
+from mapless.runtime.memory import check_recurrent
 from mapless.runtime.profiles import DEFAULT_PROFILE, RobotProfile, load_profile
 from mapless.runtime.sectors import BOUNDARY_TOLERANCE_RAD as BOUNDARY_TOLERANCE_RAD
 from mapless.runtime.sectors import FRONTAL_FOV_RAD as FRONTAL_FOV_RAD
@@ -98,8 +99,11 @@ class Contract:
             becomes a command (:mod:`mapless.runtime.clearance`); None (default): no cap.
         history: opt-in variant: the observation is the last ``history`` states stacked,
             oldest first (:mod:`mapless.runtime.history`); 1 (default): the paper's state.
+        recurrent: opt-in variant: the policy is a recurrent actor with a hidden state of this
+            many values that the runtime carries (:mod:`mapless.runtime.memory`); 0 (default):
+            a feed-forward policy.
 
-    The two variants enter :meth:`to_dict` (and so the fingerprint) only when they are on:
+    The variants enter :meth:`to_dict` (and so the fingerprint) only when they are on:
     the default contract's parameters and fingerprint are those of the paper's 14-value state.
     """
 
@@ -109,6 +113,7 @@ class Contract:
     robot: RobotProfile = field(default_factory=lambda: load_profile(DEFAULT_PROFILE))
     clearance: ClearanceCap | None = None
     history: int = 1
+    recurrent: int = 0
 
     def __post_init__(self) -> None:
         for name in ("max_range_m", "goal_distance_scale_m", "control_period_s"):
@@ -121,6 +126,7 @@ class Contract:
                 f"{type(self.clearance).__name__} {self.clearance!r}"
             )
         object.__setattr__(self, "history", check_history(self.history))
+        object.__setattr__(self, "recurrent", check_recurrent(self.recurrent))
 
     @property
     def obs_dim(self) -> int:
@@ -129,8 +135,8 @@ class Contract:
 
     @property
     def is_variant(self) -> bool:
-        """True when an opt-in variant (clearance cap or history) is on."""
-        return self.clearance is not None or self.history != 1
+        """True when an opt-in variant (clearance cap, history or recurrent) is on."""
+        return self.clearance is not None or self.history != 1 or self.recurrent != 0
 
     @classmethod
     def for_profile(cls, profile: str | RobotProfile, **kwargs: Any) -> Contract:
@@ -171,6 +177,12 @@ class Contract:
             out["observation"] = (
                 f"the last {self.history} states stacked, oldest first ({self.obs_dim} values); "
                 "restarted (every slot = the current state) at reset, new goal or zero command"
+            )
+        if self.recurrent:
+            out["recurrent"] = self.recurrent
+            out["memory"] = (
+                f"recurrent actor: hidden state h_in/h_out of {self.recurrent} float32 values "
+                "carried by the runtime; zeroed at reset, new goal or zero command"
             )
         return out
 

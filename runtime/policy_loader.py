@@ -1,7 +1,9 @@
 """The one policy loader: :func:`load_policy` turns a file (or an object) into a policy for
 the environment or robot that runs under a given contract.
 
-- ``*.onnx``: :class:`~mapless.runtime.onnx_policy.OnnxPolicy`, what the robot runs;
+- ``*.onnx``: :class:`~mapless.runtime.onnx_policy.OnnxPolicy`, what the robot runs (for a
+  contract with the recurrent variant: :class:`~mapless.runtime.recurrent_policy.
+  RecurrentOnnxPolicy`, which carries the hidden state);
 - any other suffix (``*.pt`` training checkpoints): the loader that an installed higher layer
   offers for it through the entry-point group :data:`POLICY_LOADERS` (``mapless.train``
   offers ``.pt``; see pyproject.toml). The runtime names no other package: without that
@@ -68,6 +70,10 @@ def load_policy(
         return _checked_object(source, contract)
     path = Path(source)
     if path.suffix == ONNX_SUFFIX:
+        if contract.recurrent:  # the recurrent variant (docs/contract.md)
+            from mapless.runtime.recurrent_policy import RecurrentOnnxPolicy
+
+            return RecurrentOnnxPolicy(path, contract, intra_op_threads=threads)
         from mapless.runtime.onnx_policy import OnnxPolicy
 
         return OnnxPolicy(path, contract=contract, intra_op_threads=threads)

@@ -1,6 +1,7 @@
 """The contract variants as user-facing numbers: one mapping for the node, replay and eval.
 
-``clearance_stop``/``clearance_slow`` (metres; both 0: off) and ``history`` (1: off) are the
+``clearance_stop``/``clearance_slow`` (metres; both 0: off), ``history`` (1: off) and
+``recurrent`` (the hidden size of a recurrent policy; 0: off) are the
 knobs the ROS node's parameters, ``mapless eval`` and ``mapless train`` expose;
 :func:`contract_variant` turns them into :class:`~mapless.runtime.contract.Contract` keyword
 arguments and :func:`variant_of` reads them back from a stored contract's parameters.
@@ -12,18 +13,24 @@ from typing import Any
 
 from mapless.runtime.clearance import ClearanceCap
 from mapless.runtime.history import check_history
+from mapless.runtime.memory import check_recurrent
 
 
 def contract_variant(
-    clearance_stop_m: float = 0.0, clearance_slow_m: float = 0.0, history: int = 1
+    clearance_stop_m: float = 0.0,
+    clearance_slow_m: float = 0.0,
+    history: int = 1,
+    recurrent: int = 0,
 ) -> dict[str, Any]:
-    """``Contract`` keyword arguments (``clearance``, ``history``) for the given knobs; empty
-    when both variants are off (the default contract)."""
+    """``Contract`` keyword arguments (``clearance``, ``history``, ``recurrent``) for the given
+    knobs; empty when every variant is off (the default contract)."""
     out: dict[str, Any] = {}
     if clearance_stop_m or clearance_slow_m:
         out["clearance"] = ClearanceCap(clearance_stop_m, clearance_slow_m)
     if history != 1:
         out["history"] = check_history(history)
+    if recurrent != 0:
+        out["recurrent"] = check_recurrent(recurrent)
     return out
 
 
@@ -34,6 +41,8 @@ def variant_of(params: dict[str, Any]) -> dict[str, Any]:
         out["clearance"] = ClearanceCap.from_dict(params["clearance_cap"])
     if "history" in params:
         out["history"] = check_history(params["history"])
+    if "recurrent" in params:
+        out["recurrent"] = check_recurrent(params["recurrent"])
     return out
 
 

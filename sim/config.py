@@ -10,6 +10,7 @@ from mapless.runtime.clearance import ClearanceCap
 from mapless.runtime.contract import Contract
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.history import check_history
+from mapless.runtime.memory import check_recurrent
 from mapless.sim.errors import SimError
 from mapless.sim.randomization import Randomization
 from mapless.sim.rewards import REWARDS
@@ -57,6 +58,8 @@ class SimConfig:
             applied to every action (``mapless.runtime.clearance``); None: no cap.
         history: contract variant: observations are the last ``history`` states stacked,
             oldest first (``mapless.runtime.history``); 1: the paper's 14-value state.
+        recurrent: contract variant: the policy is recurrent with this hidden size
+            (``mapless.runtime.memory``; the simulator's observations do not change); 0: off.
     """
 
     scenario: str = "paper"
@@ -82,6 +85,7 @@ class SimConfig:
     substeps: int = 4
     clearance_cap: tuple[float, float] | None = None
     history: int = 1
+    recurrent: int = 0
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -117,6 +121,8 @@ class SimConfig:
             out["clearance"] = ClearanceCap(d_stop, d_slow)
         if self.history != 1:
             out["history"] = check_history(self.history)
+        if self.recurrent != 0:
+            out["recurrent"] = check_recurrent(self.recurrent)
         return out
 
     @property
@@ -148,10 +154,12 @@ class SimConfig:
 
 def contract_variant_options(contract: Contract) -> dict[str, Any]:
     """The :class:`SimConfig` options that make the simulator run ``contract``'s variants
-    (clearance cap, history); empty for the default contract."""
+    (clearance cap, history, recurrent); empty for the default contract."""
     out: dict[str, Any] = {}
     if contract.clearance is not None:
         out["clearance_cap"] = (contract.clearance.d_stop_m, contract.clearance.d_slow_m)
     if contract.history != 1:
         out["history"] = contract.history
+    if contract.recurrent:
+        out["recurrent"] = contract.recurrent
     return out

@@ -454,7 +454,7 @@ def test_every_parameter_is_covered_by_the_fingerprint_test() -> None:
     assert robot_fields == {*ROBOT_FLOATS, "name", "footprint"}
     contract_fields = {f.name for f in dataclasses.fields(Contract)}
     # the opt-in variants' fingerprints are tested in tests/test_contract_variants.py
-    assert contract_fields == {*CONTRACT_FIELDS, "robot", "clearance", "history"}
+    assert contract_fields == {*CONTRACT_FIELDS, "robot", "clearance", "history", "recurrent"}
 
 
 @PROPS

@@ -40,7 +40,8 @@ from mapless.runtime.atomic import atomic_write
 from mapless.runtime.contract import Contract
 from mapless.runtime.version import __version__, git_commit
 from mapless.train.errors import TrainError
-from mapless.train.models import ActorCritic, ModelConfig
+from mapless.train.models import ModelConfig
+from mapless.train.recurrent import AnyActorCritic, make_model
 
 FORMAT = "mapless.train.checkpoint"
 FORMAT_VERSION = 1
@@ -94,7 +95,7 @@ def _tensors(checkpoint: dict[str, Any]) -> dict[str, Any]:
 
 
 def build_checkpoint(
-    model: ActorCritic,
+    model: AnyActorCritic,
     optimizer: torch.optim.Optimizer | None = None,
     config: dict[str, Any] | None = None,
     global_step: int = 0,
@@ -131,7 +132,7 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> Path:
 
 def save_checkpoint(
     path: str | os.PathLike[str],
-    model: ActorCritic,
+    model: AnyActorCritic,
     optimizer: torch.optim.Optimizer | None = None,
     config: dict[str, Any] | None = None,
     global_step: int = 0,
@@ -191,11 +192,12 @@ def check_contract(checkpoint: dict[str, Any], contract: Contract, what: str) ->
     contract.check_matches(params, str(fingerprint), what)
 
 
-def model_from_checkpoint(checkpoint: dict[str, Any], what: str = "checkpoint") -> ActorCritic:
-    """Rebuild the ActorCritic stored in a checkpoint dict (in eval mode)."""
+def model_from_checkpoint(checkpoint: dict[str, Any], what: str = "checkpoint") -> AnyActorCritic:
+    """Rebuild the actor-critic (feed-forward or recurrent) stored in a checkpoint dict (in
+    eval mode)."""
     try:
         config = ModelConfig.from_dict(dict(checkpoint["model_config"]))
-        model = ActorCritic(config)
+        model = make_model(config)
         model.load_state_dict(checkpoint["model_state"])
     except (RuntimeError, TypeError, KeyError) as exc:
         raise TrainError(f"{what}: model state does not fit its model config: {exc}") from exc
@@ -205,7 +207,7 @@ def model_from_checkpoint(checkpoint: dict[str, Any], what: str = "checkpoint") 
 
 def load_checkpoint(
     path: str | os.PathLike[str], contract: Contract | None = None
-) -> tuple[ActorCritic, dict[str, Any]]:
+) -> tuple[AnyActorCritic, dict[str, Any]]:
     """Load a checkpoint: (model in eval mode, checkpoint dict).
 
     Args:

@@ -111,10 +111,14 @@ class TrainConfig:
             out["clearance_cap"] = (self.clearance_stop_m, self.clearance_slow_m)
         if self.history != 1:
             out["history"] = self.history
+        if self.model.recurrent:
+            out["recurrent"] = self.model.recurrent
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        out = asdict(self)
+        out["model"] = self.model.to_dict()  # ``recurrent`` only when set
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
@@ -229,8 +233,9 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig | None = None) 
     """Apply the options the user gave (non-None) on top of ``base`` (default: defaults)."""
     data = (base or TrainConfig()).to_dict()
     given = {k: v for k, v in vars(args).items() if v is not None}
+    model_fields = {f.name for f in dataclasses.fields(ModelConfig)}
     for key in list(given):
-        if key in data["model"] and key not in SKIP_MODEL_FIELDS:
+        if key in model_fields and key not in SKIP_MODEL_FIELDS:
             data["model"][key] = given[key]
         elif key in data["ppo"]:
             data["ppo"][key] = given[key]

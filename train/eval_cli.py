@@ -269,4 +269,6 @@ def _load(path: str, args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
         "path": str(path),
         **(describe() if callable(describe) else {}),
     }
-    return loaded.act, meta
+    # a recurrent policy goes as the object: evaluation zeroes its hidden state per episode
+    act = loaded if callable(getattr(loaded, "reset_hidden", None)) else loaded.act
+    return act, meta

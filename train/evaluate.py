@@ -28,6 +28,7 @@ from mapless.sim.outcomes import Outcome
 from mapless.train.errors import TrainError
 from mapless.train.models import ActorCritic
 from mapless.train.ppo import autoreset_mode, episode_outcome
+from mapless.train.recurrent import AnyActorCritic, RecurrentTorchPolicy
 
 log = logging.getLogger(__name__)
 
@@ -103,8 +104,12 @@ class EvalResult:
         )
 
 
-def torch_policy(model: ActorCritic) -> Policy:
-    """The deterministic policy of a model (its :meth:`policy_module`) as a numpy callable."""
+def torch_policy(model: AnyActorCritic) -> Policy:
+    """The deterministic policy of a model (its :meth:`policy_module`) as a numpy callable;
+    for a recurrent model a :class:`~mapless.train.recurrent.RecurrentTorchPolicy`, which
+    carries the hidden state per env (``reset_hidden`` zeroes it when episodes start)."""
+    if not isinstance(model, ActorCritic):
+        return RecurrentTorchPolicy(model)
     module = model.policy_module()
 
     def act(obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
@@ -120,8 +125,11 @@ def run_episodes(
     env: Any, policy: Policy, episodes: int, seed: int
 ) -> tuple[list[int], list[float], list[int]]:
     """Run the first episode of each env, in batches of ``env.num_envs``, with seeds
-    ``seed + i``; returns per-episode (outcomes, returns, lengths)."""
+    ``seed + i``; returns per-episode (outcomes, returns, lengths). A recurrent policy (one
+    with ``reset_hidden``) has its hidden state zeroed at each batch's reset and wherever an
+    episode ends."""
     n = int(env.num_envs)
+    reset_hidden = getattr(policy, "reset_hidden", None)
     mode = autoreset_mode(env)
     outcomes: list[int] = []
     returns: list[float] = []
@@ -130,6 +138,8 @@ def run_episodes(
     while start < episodes:
         count = min(n, episodes - start)
         obs, _ = env.reset(seed=seed + start)
+        if reset_hidden is not None:
+            reset_hidden()
         active = np.zeros(n, bool)
         active[:count] = True
         ep_return = np.zeros(n)
@@ -145,6 +155,8 @@ def run_episodes(
             done = active & (np.asarray(terminated) | np.asarray(truncated))
             for i in np.flatnonzero(done):
                 outcome[i] = episode_outcome(infos, int(i), mode, bool(np.asarray(terminated)[i]))
+            if reset_hidden is not None and done.any():
+                reset_hidden(done)
             active &= ~done
         else:
             raise TrainError(f"evaluation episodes did not finish within {MAX_EVAL_STEPS} steps")
@@ -189,6 +201,12 @@ class CheckpointPolicy:
     def act(self, state: npt.ArrayLike) -> npt.NDArray[np.float32]:
         """Action(s) (2,) or (N, 2) in [−1, 1] for state(s) (14,) or (N, 14)."""
         return self._act(np.asarray(state, dtype=np.float32))
+
+    def reset_hidden(self, rows: npt.ArrayLike | None = None) -> None:
+        """A recurrent checkpoint: zero the hidden state (all rows, or ``rows``); a
+        feed-forward one has none (no-op)."""
+        if isinstance(self._act, RecurrentTorchPolicy):
+            self._act.reset_hidden(rows)
 
     def __call__(self, state: npt.ArrayLike) -> npt.NDArray[np.float32]:
         return self.act(state)

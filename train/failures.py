@@ -115,6 +115,9 @@ def replay_episode(
 
     env = make_env(place.scenario, render_mode="rgb_array", **place.env_kwargs)
     obs, _ = env.reset(seed=seed)
+    reset_hidden = getattr(policy, "reset_hidden", None)
+    if reset_hidden is not None:  # a recurrent policy starts the episode from zeros
+        reset_hidden()
     frames: list[tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32]]] = []
     info: dict[str, Any] = {}
     steps = 0

@@ -56,6 +56,8 @@ class ModelConfig:
         obs_clip: normalized observations are clipped to ±obs_clip (0 disables clipping).
         obs_dim: observation size (the contract's state, 14).
         action_dim: action size (left, right wheel, 2).
+        recurrent: hidden size of a recurrent (GRU) actor-critic, the contract's recurrent
+            memory variant (mapless.train.recurrent; docs/contract.md); 0: feed-forward.
     """
 
     arch: str = "residual"
@@ -66,6 +68,7 @@ class ModelConfig:
     obs_clip: float = 5.0
     obs_dim: int = STATE_DIM
     action_dim: int = ACTION_DIM
+    recurrent: int = 0
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHS:
@@ -84,8 +87,16 @@ class ModelConfig:
                 f"obs_dim and action_dim must be >= 1, got {self.obs_dim}, {self.action_dim}"
             )
 
+        if self.recurrent < 0:
+            raise TrainError(f"model recurrent (hidden size) must be >= 0, got {self.recurrent}")
+
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The fields; ``recurrent`` only when set (a feed-forward config's dict, and so the
+        train config's hash in exported files, are those from before the variant existed)."""
+        out = asdict(self)
+        if not self.recurrent:
+            del out["recurrent"]
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:

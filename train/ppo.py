@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -335,21 +335,47 @@ def episode_outcome(infos: dict[str, Any], i: int, mode: str, terminated: bool) 
     return Outcome.RUNNING
 
 
+class RecurrentRollout(Protocol):
+    """What :func:`collect_rollout` runs instead of a feed-forward model: a recurrent model
+    with its per-env hidden states (:class:`mapless.train.recurrent.RolloutMemory`)."""
+
+    def sample(
+        self, obs: torch.Tensor, step: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]: ...
+
+    def end_step(
+        self, done: npt.NDArray[np.bool_], valid: npt.NDArray[np.bool_], mode: str
+    ) -> None: ...
+
+    def final_value(self, obs: torch.Tensor, rows: npt.NDArray[np.bool_]) -> torch.Tensor: ...
+
+    def last_value(self, obs: torch.Tensor) -> torch.Tensor: ...
+
+
 @torch.inference_mode()
 def collect_rollout(
-    env: Any, model: ActorCritic, state: RolloutState, buffer: RolloutBuffer
+    env: Any,
+    model: ActorCritic,
+    state: RolloutState,
+    buffer: RolloutBuffer,
+    memory: RecurrentRollout | None = None,
 ) -> int:
     """Fill ``buffer`` with one rollout from ``env`` using the stochastic policy.
 
     Finished episodes are appended to ``state.episodes``. The observation normalizer is not
     updated here (it is frozen for the rollout so that logprobs and values stay consistent).
     Returns the number of real env steps collected (NEXT_STEP autoreset steps excluded).
+    With ``memory`` (the recurrent variant) the memory's recurrent model acts and values
+    instead of ``model``, carrying each env's hidden state.
     """
     num_steps, num_envs = buffer.rewards.shape
     steps = 0
     for step in range(num_steps):
         obs_t = torch.as_tensor(state.next_obs)
-        action, logprob, value = model.sample_action_and_value(obs_t)
+        if memory is None:
+            action, logprob, value = model.sample_action_and_value(obs_t)
+        else:
+            action, logprob, value = memory.sample(obs_t, step)
         action_np = action.numpy()  # a view (no copy), as are the next two
         buffer.obs[step] = state.next_obs
         buffer.actions[step] = action_np
@@ -367,6 +393,8 @@ def collect_rollout(
         buffer.terminations[step] = terminated
         buffer.episode_ends[step] = done
         steps += int(valid.sum())
+        if memory is not None:
+            memory.end_step(done, valid, state.mode)
 
         state.episode_return += reward
         state.episode_length += valid
@@ -386,7 +414,11 @@ def collect_rollout(
         if state.mode == SAME_STEP:
             bootstrap = truncated & ~terminated
             if bootstrap.any():
-                final_values = model.get_value(torch.as_tensor(_final_obs(infos, bootstrap)))
+                final_obs = torch.as_tensor(_final_obs(infos, bootstrap))
+                if memory is None:
+                    final_values = model.get_value(final_obs)
+                else:
+                    final_values = memory.final_value(final_obs, bootstrap)
                 # Stored now, and kept: values[step + 1] belongs to the new episode.
                 buffer.next_values[step, bootstrap] = final_values.numpy()
             state.pending_reset = np.zeros(num_envs, bool)
@@ -394,7 +426,11 @@ def collect_rollout(
             state.pending_reset = done.copy()
         state.next_obs = next_obs
 
-    last_value = model.get_value(torch.as_tensor(state.next_obs)).numpy()
+    last_obs = torch.as_tensor(state.next_obs)
+    if memory is None:
+        last_value = model.get_value(last_obs).numpy()
+    else:
+        last_value = memory.last_value(last_obs).numpy()
     following = np.concatenate([buffer.values[1:], last_value[None]], axis=0)
     if state.mode == SAME_STEP:
         # Where an episode ended, the following value is the new episode's: keep the
@@ -437,8 +473,7 @@ def ppo_update(
         raise TrainError("rollout holds no valid transitions to learn from")
 
     clipfracs: list[float] = []
-    pg_loss = v_loss = entropy_loss = torch.zeros(())
-    kl = old_kl = torch.zeros(())
+    losses: tuple[torch.Tensor, ...] = (torch.zeros(()),) * 5
     epochs_done = 0
     for _epoch in range(config.update_epochs):
         permutation = rng.permutation(n)
@@ -449,33 +484,81 @@ def ppo_update(
             _, newlogprob, entropy, newvalue = model.get_action_and_value(
                 b_obs[mb_inds], b_actions[mb_inds]
             )
-            logratio = newlogprob - b_logprobs[mb_inds]
-            ratio = logratio.exp()
-            with torch.no_grad():
-                old_kl = (-logratio).mean()
-                kl = approx_kl(logratio)
-                clipfracs.append(float(clip_fraction(ratio, config.clip_coef)))
-            mb_advantages = b_advantages[mb_inds]
-            if config.norm_adv:
-                mb_advantages = normalize_advantages(mb_advantages)
-            pg_loss = clipped_surrogate_loss(ratio, mb_advantages, config.clip_coef)
-            v_loss = value_loss(
+            losses = minibatch_step(
+                model,
+                optimizer,
+                config,
+                newlogprob,
+                entropy,
                 newvalue,
+                b_logprobs[mb_inds],
+                b_advantages[mb_inds],
                 b_values[mb_inds],
                 b_returns[mb_inds],
-                config.clip_coef if config.clip_vloss else None,
+                clipfracs,
             )
-            entropy_loss = entropy.mean()
-            loss = pg_loss - config.ent_coef * entropy_loss + config.vf_coef * v_loss
-            optimizer.zero_grad()
-            loss.backward()  # type: ignore[no-untyped-call]  # unannotated in torch
-            nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)
-            optimizer.step()
         epochs_done += 1
-        if config.target_kl is not None and float(kl) > config.target_kl:
+        if config.target_kl is not None and float(losses[3]) > config.target_kl:
             break
 
     model.obs_normalizer.update(b_obs)
+    return update_stats(model, optimizer, losses, clipfracs, epochs_done, b_values, b_returns)
+
+
+def minibatch_step(
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    config: PPOConfig,
+    newlogprob: torch.Tensor,
+    entropy: torch.Tensor,
+    newvalue: torch.Tensor,
+    logprobs: torch.Tensor,
+    advantages: torch.Tensor,
+    values: torch.Tensor,
+    returns: torch.Tensor,
+    clipfracs: list[float],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One gradient step of PPO's loss on a minibatch (the new log-probabilities, entropies
+    and values against the rollout's); appends the clip fraction to ``clipfracs`` and returns
+    (policy loss, value loss, entropy, approx-KL, old approx-KL)."""
+    logratio = newlogprob - logprobs
+    ratio = logratio.exp()
+    with torch.no_grad():
+        old_kl = (-logratio).mean()
+        kl = approx_kl(logratio)
+        clipfracs.append(float(clip_fraction(ratio, config.clip_coef)))
+    mb_advantages = advantages
+    if config.norm_adv:
+        mb_advantages = normalize_advantages(mb_advantages)
+    pg_loss = clipped_surrogate_loss(ratio, mb_advantages, config.clip_coef)
+    v_loss = value_loss(
+        newvalue,
+        values,
+        returns,
+        config.clip_coef if config.clip_vloss else None,
+    )
+    entropy_loss = entropy.mean()
+    loss = pg_loss - config.ent_coef * entropy_loss + config.vf_coef * v_loss
+    optimizer.zero_grad()
+    loss.backward()  # type: ignore[no-untyped-call]  # unannotated in torch
+    nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)
+    optimizer.step()
+    return pg_loss, v_loss, entropy_loss, kl, old_kl
+
+
+def update_stats(
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    losses: tuple[torch.Tensor, ...],
+    clipfracs: list[float],
+    epochs_done: int,
+    values: torch.Tensor,
+    returns: torch.Tensor,
+) -> dict[str, float]:
+    """The logged statistics of an update (the last minibatch's losses)."""
+    pg_loss, v_loss, entropy_loss, kl, old_kl = losses
+    logstd = model.actor_logstd
+    assert isinstance(logstd, torch.Tensor)
     return {
         "policy_loss": float(pg_loss.detach()),
         "value_loss": float(v_loss.detach()),
@@ -483,10 +566,10 @@ def ppo_update(
         "approx_kl": float(kl),
         "old_approx_kl": float(old_kl),
         "clipfrac": float(np.mean(clipfracs)) if clipfracs else 0.0,
-        "explained_variance": explained_variance(b_values.numpy(), b_returns.numpy()),
+        "explained_variance": explained_variance(values.numpy(), returns.numpy()),
         "learning_rate": float(optimizer.param_groups[0]["lr"]),
         "epochs": float(epochs_done),
-        "action_std": float(model.actor_logstd.detach().exp().mean()),
+        "action_std": float(logstd.detach().exp().mean()),
     }
 
 
@@ -495,6 +578,7 @@ __all__ = [
     "SAME_STEP",
     "EpisodeRecord",
     "PPOConfig",
+    "RecurrentRollout",
     "RolloutBuffer",
     "RolloutState",
     "annealed_learning_rate",
@@ -506,7 +590,9 @@ __all__ = [
     "compute_gae",
     "episode_outcome",
     "explained_variance",
+    "minibatch_step",
     "normalize_advantages",
     "ppo_update",
+    "update_stats",
     "value_loss",
 ]

@@ -20,7 +20,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -46,6 +46,13 @@ from mapless.train.ppo import (
     collect_rollout,
     compute_gae,
     ppo_update,
+)
+from mapless.train.recurrent import (
+    AnyActorCritic,
+    RolloutMemory,
+    make_model,
+    recurrent_of,
+    recurrent_ppo_update,
 )
 
 log = logging.getLogger(__name__)
@@ -164,8 +171,13 @@ class Trainer:
             config.model, obs_dim=int(obs_shape[0]), action_dim=int(act_shape[0])
         )
         self.config = dataclasses.replace(config, model=model_config)
-        self.model = ActorCritic(model_config)
+        self.model: AnyActorCritic = make_model(model_config)
         self.model.train()
+        #: the recurrent variant's per-env hidden states (None for a feed-forward model)
+        recurrent = recurrent_of(self.model)
+        self.memory = (
+            RolloutMemory(recurrent, ppo.num_steps, ppo.num_envs) if recurrent is not None else None
+        )
         # fused: one kernel per step for all parameters instead of ~10 tensor operations per
         # parameter (docs/benchmarks.md, train profile: a third less update time on CPU).
         self.optimizer = torch.optim.Adam(
@@ -223,7 +235,7 @@ class Trainer:
         self.model.train()
         log.info("initialized weights and normalizer from %s", path)
 
-    def _init_model(self, path: Path) -> ActorCritic:
+    def _init_model(self, path: Path) -> AnyActorCritic:
         """The model to start from: a checkpoint of this run's contract, or of the same
         contract with other variants (docs/contract.md, 5a: fine-tuning a default-contract
         policy under the clearance cap); this run's checkpoints carry this run's contract."""
@@ -325,7 +337,15 @@ class Trainer:
             ppo.gae_lambda,
         )
         rng = np.random.default_rng([config.seed, p.update])
-        stats = ppo_update(self.model, self.optimizer, self.buffer, advantages, returns, ppo, rng)
+        if self.memory is None:
+            assert isinstance(self.model, ActorCritic)
+            stats = ppo_update(
+                self.model, self.optimizer, self.buffer, advantages, returns, ppo, rng
+            )
+        else:
+            stats = recurrent_ppo_update(
+                self.memory, self.optimizer, self.buffer, advantages, returns, ppo, rng
+            )
         t2 = time.perf_counter()
         p.update += 1
         p.global_step += steps
@@ -368,9 +388,15 @@ class Trainer:
     def start_segment(self, seed: int) -> None:
         """Reset the training envs at the start of a segment (rollout workers override it)."""
         self.rollout = RolloutState.start(self.env, seed=seed)
+        if self.memory is not None:
+            self.memory.restart()
 
     def collect(self) -> int:
         """Fill ``self.buffer`` with one rollout; returns the env steps collected."""
+        if self.memory is not None:
+            model = cast("ActorCritic", self.model)  # unused: the memory's model acts
+            return int(collect_rollout(self.env, model, self.rollout, self.buffer, self.memory))
+        assert isinstance(self.model, ActorCritic)
         return int(collect_rollout(self.env, self.model, self.rollout, self.buffer))
 
     def run(self) -> TrainResult:

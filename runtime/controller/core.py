@@ -61,6 +61,7 @@ from mapless.runtime.controller.types import (
 )
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.history import OneHistory
+from mapless.runtime.memory import recurrent_reset
 
 logger = logging.getLogger(__name__)
 
@@ -138,6 +139,9 @@ class Controller:
         self._history = (
             OneHistory(self.contract.history, STATE_DIM) if self.contract.history > 1 else None
         )
+        #: the recurrent variant: the policy's reset_hidden, called on the history's restart
+        #: events (start-up, new goal, zero command); None on the default contract
+        self._reset_hidden = recurrent_reset(policy, self.contract)
 
     # ------------------------------------------------------------------ inputs
 
@@ -156,6 +160,8 @@ class Controller:
             return
         if self._history is not None and self.goal != (gx, gy):
             self._history.restart()
+        if self._reset_hidden is not None and self.goal != (gx, gy):
+            self._reset_hidden()
         self.goal = (gx, gy)
         self.goal_error = None
         logger.info("goal set to (%.3f, %.3f)", gx, gy)
@@ -216,6 +222,8 @@ class Controller:
             self.prev_action = np.zeros(2, dtype=np.float64)
             if self._history is not None:
                 self._history.restart()
+            if self._reset_hidden is not None:
+                self._reset_hidden()
         result = new_step_result(command, state, fault, detail, stamp_s, **extra)
         self.last_result = result
         return result

@@ -176,7 +176,10 @@ class MaplessCore:
             goal_distance_scale_m=float(p["goal_distance_scale"]),
             control_period_s=float(p["control_period"]),
             **contract_variant(
-                float(p["clearance_stop"]), float(p["clearance_slow"]), int(p["history"])
+                float(p["clearance_stop"]),
+                float(p["clearance_slow"]),
+                int(p["history"]),
+                int(p["recurrent"]),
             ),
         )
         reliable = QoSProfile(  # type: ignore[no-untyped-call]
@@ -298,6 +301,10 @@ class MaplessCore:
                 raise MaplessRuntimeError(
                     "no policy given: pass --model POLICY.onnx or -p model_path:=POLICY.onnx"
                 )
+            if self.contract.recurrent:  # carries its hidden state (docs/contract.md)
+                from mapless.runtime.recurrent_policy import RecurrentOnnxPolicy
+
+                return RecurrentOnnxPolicy(path, self.contract, intra_op_threads=threads)
             return OnnxPolicy(path, contract=self.contract, intra_op_threads=threads)
         except MaplessRuntimeError as exc:
             if self.zero_on_refused_model:  # a managed node never commands while inactive

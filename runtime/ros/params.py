@@ -100,6 +100,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         (1, 64),
     ),
     ParamSpec(
+        "recurrent",
+        0,
+        "contract variant: the policy is a recurrent actor with a hidden state of this many "
+        "values, carried by the node and zeroed on a new goal or any zero command (0: a "
+        "feed-forward policy); must match the policy",
+        (0, 1024),
+    ),
+    ParamSpec(
         "mount_yaw",
         _CONTROLLER.mount_yaw_rad,
         "yaw of the LiDAR frame in the robot base frame (rad, counter-clockwise positive)",
