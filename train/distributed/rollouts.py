@@ -202,6 +202,11 @@ def train_distributed(
             "--ray needs --rollout-workers N (N >= 1) for mapless train; got "
             f"--rollout-workers {workers}"
         )
+    if config.model.recurrent:
+        raise TrainError(
+            f"--recurrent {config.model.recurrent}: the recurrent actor trains in one process "
+            "(Ray rollout workers are feed-forward only); leave out --rollout-workers"
+        )
     ray = init_ray(address)
     try:
         return DistributedTrainer(config, workers, ray, resume=resume).run()
