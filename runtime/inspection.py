@@ -19,12 +19,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import onnx  # in the runtime extra
 
 from mapless.runtime import onnx_policy as op
 from mapless.runtime.contract import Contract
 from mapless.runtime.errors import MaplessError, MaplessRuntimeError
 from mapless.runtime.parity_record import parity_from_dict
+from mapless.runtime.recurrent_policy import RecurrentOnnxPolicy
 
 
 def _sha256_file(path: Path) -> str:
@@ -114,13 +116,25 @@ def _value_infos(values: Any) -> list[tuple[str, str, list[str]]]:
     return out
 
 
-def _self_check(policy: op.OnnxPolicy, n: int = 1000, seed: int = 0) -> dict[str, Any]:
-    """Batch-1 vs batched agreement and action range on random states (onnxruntime only)."""
+def _self_check(
+    policy: op.OnnxPolicy | RecurrentOnnxPolicy, n: int = 1000, seed: int = 0
+) -> dict[str, Any]:
+    """Batch-1 vs batched agreement and action range on random states (onnxruntime only); a
+    recurrent policy from a zero hidden state for every state."""
     low, high = policy.contract.state_bounds()
     states = np.random.default_rng(seed).uniform(low, high, size=(n, policy.obs_dim))
     states = states.astype(np.float32)
+    recurrent = policy if isinstance(policy, RecurrentOnnxPolicy) else None
+    if recurrent is not None:
+        recurrent.reset_hidden()
     batched = policy.act(states)
-    single = np.stack([policy.act(s) for s in states])
+
+    def one(state: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        if recurrent is not None:
+            recurrent.reset_hidden()
+        return policy.act(state)
+
+    single = np.stack([one(s) for s in states])
     diff = op.max_abs_diff(single, batched)
     in_range = bool(np.isfinite(batched).all() and (np.abs(batched) <= 1.0).all())
     return {
@@ -172,7 +186,9 @@ def inspect_file(path: str | Path, contract: Contract | None = None) -> Inspecti
         if op.KEY_CONTRACT in metadata:  # load under the file's own contract
             params = op.parse_json_key(metadata, op.KEY_CONTRACT, str(p))
         own = Contract.from_dict(params) if isinstance(params, dict) else runtime
-        policy = op.OnnxPolicy(p, contract=own)
+        policy: op.OnnxPolicy | RecurrentOnnxPolicy = (
+            RecurrentOnnxPolicy(p, own) if own.recurrent else op.OnnxPolicy(p, contract=own)
+        )
     except MaplessError as exc:
         info.load_error = str(exc)
         return info

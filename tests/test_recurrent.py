@@ -91,6 +91,11 @@ def test_export_has_hidden_io_and_the_contract(exported: tuple[Path, Any]) -> No
     meta = session.get_modelmeta().custom_metadata_map
     assert meta["mapless.contract_fingerprint"] == CONTRACT.fingerprint
     assert f"h_in: float32 [batch, {H}]" in meta["mapless.input"]
+    from mapless.runtime.inspection import inspect_file  # `mapless inspect` loads it too
+
+    info = inspect_file(path, CONTRACT)
+    assert not info.load_error and info.self_check["passed"], info.load_error
+    assert info.runtime_contract_match == "yes"
 
 
 def test_loaders_refuse_a_mismatch_naming_both_sides(exported: tuple[Path, Any]) -> None:
