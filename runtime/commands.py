@@ -77,11 +77,6 @@ def sanitize_pair(pair: Sequence[float]) -> tuple[float, float]:
     return _sanitize_one(pair[0]), _sanitize_one(pair[1])
 
 
-def _clip_one(value: float, limit: float) -> float:
-    """np.clip(value, -limit, limit) for one non-NaN Python float."""
-    return -limit if value < -limit else limit if value > limit else value
-
-
 _new = object.__new__
 
 
@@ -98,24 +93,29 @@ def _command_one(left: float, right: float, robot: RobotProfile) -> WheelCommand
     """
     max_wheel = robot.max_wheel_speed_mps
     separation = robot.wheel_separation_m
+    max_linear = robot.max_linear_mps
+    max_angular = robot.max_angular_radps
     wheel_left = left * max_wheel
     wheel_right = right * max_wheel
     v = 0.5 * (wheel_left + wheel_right)
     w = (wheel_right - wheel_left) / separation
-    v = _clip_one(v, robot.max_linear_mps)
-    w = _clip_one(w, robot.max_angular_radps)
+    # np.clip(x, -limit, limit) of each (x is never NaN here), written out: no call per clip
+    v = -max_linear if v < -max_linear else max_linear if v > max_linear else v
+    w = -max_angular if w < -max_angular else max_angular if w > max_angular else w
     half = 0.5 * w * separation
-    wl = _clip_one(v - half, max_wheel)
-    wr = _clip_one(v + half, max_wheel)
+    wl = v - half
+    wr = v + half
+    wl = -max_wheel if wl < -max_wheel else max_wheel if wl > max_wheel else wl
+    wr = -max_wheel if wr < -max_wheel else max_wheel if wr > max_wheel else wr
     radius = robot.wheel_radius_m
-    rows = np.array([[wl / max_wheel, wr / max_wheel], [wl, wr], [wl / radius, wr / radius]])
-    # One array and three row views instead of three arrays, and the frozen dataclass filled
-    # in one dict update: this runs every scan (docs/benchmarks.md, "The per-scan step").
+    rows = np.array([wl / max_wheel, wr / max_wheel, wl, wr, wl / radius, wr / radius])
+    # One array and three (2,) views of it instead of three arrays, and the frozen dataclass
+    # filled in one dict update: this runs every scan (docs/benchmarks.md, "The per-scan step").
     command: WheelCommands = _new(WheelCommands)
     command.__dict__.update(
-        action=rows[0],
-        wheel_mps=rows[1],
-        wheel_radps=rows[2],
+        action=rows[0:2],
+        wheel_mps=rows[2:4],
+        wheel_radps=rows[4:6],
         # numpy scalars, exactly what the array code gives for one action
         linear_x=np.float64(0.5 * (wl + wr)),
         angular_z=np.float64((wr - wl) / separation),

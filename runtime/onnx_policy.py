@@ -364,6 +364,18 @@ class OnnxPolicy:
         value = parse_json_key(self.metadata, KEY_PARITY, str(self.path))
         return value if isinstance(value, dict) else None
 
+    def single_step_io(self) -> tuple[FloatArray, FloatArray, Callable[[], None]]:
+        """The single-state path without :meth:`act` around it: (input row, output row, run).
+
+        The input row (``obs_dim``,) and the output row (2,) are float32 views of the buffers
+        bound to the session; ``run()`` runs the policy on what the input row holds and
+        writes the action into the output row, which stays valid until the next run. The
+        controller writes its state straight into the input row (one numpy call instead of
+        building an array and copying it in) and copies the rows it keeps. Not thread-safe,
+        like :meth:`act`.
+        """
+        return self._obs_row, self._action_row, self._run_bound
+
     def _bound_runner(self) -> Callable[[], None]:
         """``session.run_with_iobinding(binding)`` as one call of onnxruntime's C++ binding.
 

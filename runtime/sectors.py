@@ -478,18 +478,41 @@ def padded_sector_index(layout: SectorLayout) -> npt.NDArray[np.intp] | None:
     return index
 
 
+def _clip_ufunc() -> Any:
+    """numpy's ``clip`` ufunc (what ``np.clip`` calls after ~3 µs of Python-level checks)."""
+    core = getattr(np, "_core", None) or getattr(np, "core")  # noqa: B009 (numpy 1.26)
+    return core.umath.clip
+
+
+_clip = _clip_ufunc()
+_new = object.__new__
+
+
+def new_sectors(
+    distances: FloatArray, blind: npt.NDArray[np.bool_], fault: npt.NDArray[np.bool_] | bool
+) -> Sectors:
+    """``Sectors(distances, blind, fault)`` filled in one dict update (a frozen dataclass's
+    ``__init__`` sets each field through ``object.__setattr__``): the per-scan path's."""
+    sectors: Sectors = _new(Sectors)
+    sectors.__dict__.update(distances=distances, blind=blind, fault=fault)
+    return sectors
+
+
 class OneScanSectors:
     """:func:`sectors_from_ranges` for one float32 scan of one geometry, as the controller's
     per-scan step runs it: the beam -> sector index matrix is built once per geometry and
     every intermediate array is preallocated, so one call allocates only its result.
 
-    The same numbers as :func:`sectors_from_ranges` (a minimum is exact, so not merely close):
-    a finite reading outside [lo, hi] becomes NaN, which ``np.fmin`` skips; ±inf are kept,
-    and raising each sector's minimum to min(lo, max_range) turns a -inf ("too close") into
-    that value while leaving valid readings (>= lo) alone; a sector whose minimum is still
-    NaN has no reading (blind), and ``np.fmin`` with max_range caps the rest and fills the
-    blind sectors with max_range. ``tests/test_contract_properties.py`` checks it against
-    the general path. Not thread-safe (shared scratch buffers): one per controller.
+    The same numbers as :func:`sectors_from_ranges` (a minimum is exact, so not merely close).
+    A finite reading with ``clip(r, lo, hi) != r`` is out of range: it becomes NaN, which
+    ``np.fmin`` skips (NaN and ±inf never equal their clipped value, but are not finite).
+    Each sector's minimum (NaN when it holds no reading: blind) is then raised to
+    min(lo, max_range), which turns a -inf ("too close") into that value and leaves valid
+    readings (>= lo) alone, and ``np.fmin`` with max_range caps it (+inf, "no return", reads
+    max_range) and fills the blind sectors with max_range. With lo > hi no finite reading is
+    valid: hi is NaN then, so that no clipped value equals its reading.
+    ``tests/test_contract_perscan.py`` checks it against the general path. Not thread-safe
+    (shared scratch buffers): one per controller.
     """
 
     def __init__(
@@ -498,26 +521,31 @@ class OneScanSectors:
         self.index = index
         self.lo, self.hi, self.max_r = lo, hi, max_r
         self.too_close = lo if lo < max_r else max_r
+        # 0-d arrays, not numpy scalars: a ufunc takes them without a scalar conversion
+        # (0.4 vs 0.8 µs per call on a slow core)
+        self._lo = np.array(lo, dtype=np.float32)
+        self._hi = np.array(hi if lo <= hi else np.nan, dtype=np.float32)
+        self._too_close = np.array(self.too_close, dtype=np.float32)
+        self._max_r = np.array(max_r, dtype=np.float32)
+        self._clipped = np.empty(index.shape, dtype=np.float32)
         self._bad = np.empty(index.shape, dtype=np.bool_)
-        self._tmp = np.empty(index.shape, dtype=np.bool_)
+        self._finite = np.empty(index.shape, dtype=np.bool_)
 
     def __call__(self, r: npt.NDArray[np.float32]) -> Sectors:
-        # Each line is one numpy call of ~0.5-2 µs on a slow core; the choices (fancy
-        # indexing over take(out=), boolean setitem over copyto(where=), count_nonzero over
-        # all()) are the cheapest measured ones (docs/benchmarks.md, "The per-scan step").
-        bad, tmp = self._bad, self._tmp
+        # Each line is one numpy call of ~0.4-2 µs on a slow core, the cheapest measured
+        # (docs/benchmarks.md, "The per-scan step"); ``out`` positional where numpy allows.
+        clipped, bad, finite = self._clipped, self._bad, self._finite
         g = r[self.index]  # (9, K): a fresh copy, cheaper than take(out=) into a buffer
-        np.less(g, self.lo, out=bad)  # NaN compares False: np.fmin skips it anyway
-        np.greater(g, self.hi, out=tmp)
-        np.logical_or(bad, tmp, out=bad)
-        np.isfinite(g, out=tmp)
-        np.logical_and(bad, tmp, out=bad)  # finite and out of range: not a reading
+        _clip(g, self._lo, self._hi, clipped)
+        np.not_equal(clipped, g, bad)  # out of range, ±inf or NaN
+        np.isfinite(g, finite)
+        np.logical_and(bad, finite, bad)  # finite and out of range: not a reading
         g[bad] = np.nan
         out = np.fmin.reduce(g, 1)
-        np.maximum(out, self.too_close, out=out)  # -inf -> min(lo, max_r); NaN stays NaN
         blind = np.isnan(out)
-        np.fmin(out, self.max_r, out=out)
-        return Sectors(out, blind, bool(np.count_nonzero(blind) == N_SECTORS))
+        np.maximum(out, self._too_close, out=out)  # -inf -> min(lo, max_r); NaN stays NaN
+        np.fmin(out, self._max_r, out=out)
+        return new_sectors(out, blind, bool(np.count_nonzero(blind) == N_SECTORS))
 
 
 def check_range_limits(range_min: float, range_max: float) -> None:

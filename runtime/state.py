@@ -138,6 +138,37 @@ def build_state(
     return state_from_floats(sector_values, x, y, yaw, gx, gy, prev[0], prev[1], contract)
 
 
+def _goal_and_previous(
+    x: float,
+    y: float,
+    yaw: float,
+    gx: float,
+    gy: float,
+    prev_left: float,
+    prev_right: float,
+    scale: float,
+    distance: float,
+) -> tuple[float, float, float, float, float]:
+    """The state's last five entries (goal distance, bearing sin and cos, previous action)
+    from Python floats, with :func:`build_states`'s numpy functions and IEEE operations."""
+    # wrap_angle(arctan2 − yaw): Python's float % has numpy's mod semantics (sign of divisor).
+    bearing = (float(np.arctan2(gy - y, gx - x)) - yaw + math.pi) % (2.0 * math.pi) - math.pi
+    d = distance / scale  # np.clip(distance / scale, 0, 1); NaN stays NaN
+    return (
+        0.0 if d < 0.0 else 1.0 if d > 1.0 else d,
+        float(np.sin(bearing)),
+        float(np.cos(bearing)),
+        _sanitize_one(prev_left),  # nan_to_num then clip to [-1, 1]
+        _sanitize_one(prev_right),
+    )
+
+
+def _not_finite() -> MaplessRuntimeError:
+    return MaplessRuntimeError(
+        "state is not finite: check the pose and goal (NaN or inf in odometry or goal)"
+    )
+
+
 def state_from_floats(
     sector_values: list[float],
     x: float,
@@ -151,31 +182,85 @@ def state_from_floats(
     distance: float | None = None,
 ) -> FloatArray:
     """:func:`build_state` from Python floats (9 sector distances, pose, goal, previous
-    action): the controller's per-scan call, which already holds them as floats.
+    action).
 
     Args:
         distance: ``float(np.hypot(gx - x, gy - y))`` if the caller computed it already.
     """
-    dx = gx - x
-    dy = gy - y
     if distance is None:
-        distance = float(np.hypot(dx, dy))
-    # wrap_angle(arctan2 − yaw): Python's float % has numpy's mod semantics (sign of divisor).
-    bearing = (float(np.arctan2(dy, dx)) - yaw + math.pi) % (2.0 * math.pi) - math.pi
+        distance = float(np.hypot(gx - x, gy - y))
     max_range = contract.max_range_m
     values = []
     for r in sector_values:  # np.clip(r / max_range, 0, 1); NaN stays NaN
         v = r / max_range
         values.append(0.0 if v < 0.0 else 1.0 if v > 1.0 else v)
-    d = distance / contract.goal_distance_scale_m
-    values.append(0.0 if d < 0.0 else 1.0 if d > 1.0 else d)
-    values.append(float(np.sin(bearing)))
-    values.append(float(np.cos(bearing)))
-    values.append(_sanitize_one(prev_left))  # nan_to_num then clip to [-1, 1]
-    values.append(_sanitize_one(prev_right))
+    scale = contract.goal_distance_scale_m
+    values.extend(_goal_and_previous(x, y, yaw, gx, gy, prev_left, prev_right, scale, distance))
     # Every entry is NaN or within [-1, 1], so the sum is finite exactly when all entries are.
     if not math.isfinite(math.fsum(values)):
-        raise MaplessRuntimeError(
-            "state is not finite: check the pose and goal (NaN or inf in odometry or goal)"
-        )
+        raise _not_finite()
     return np.array(values, dtype=np.float32)
+
+
+class OneStateWriter:
+    """:func:`state_from_floats` written into one preallocated (14,) float32 row: the
+    controller's per-scan call, which writes the state straight into the policy's bound
+    onnxruntime input (:meth:`mapless.runtime.onnx_policy.OnnxPolicy.single_step_io`).
+
+    The same numbers as :func:`build_states`: when the contract's max_range is a float32
+    number (3.5 is), the sector entries are one float32 ``np.divide`` of the float32 sector
+    distances, which equals float64 division rounded to float32 (IEEE division is correctly
+    rounded and float64 has more than 2·24 + 2 bits, so rounding twice changes nothing), and
+    needs no clip because sector distances lie in [0, max_range]; otherwise they are the
+    Python loop of :func:`state_from_floats`. ``tests/test_contract_perscan.py`` checks both.
+    """
+
+    def __init__(self, contract: Contract, row: FloatArray) -> None:
+        if row.shape != (STATE_DIM,) or row.dtype != np.float32:
+            raise MaplessRuntimeError(
+                f"a state row must be ({STATE_DIM},) float32, got {row.shape} {row.dtype}"
+            )
+        self.row = row
+        self.max_range = contract.max_range_m
+        self.scale = contract.goal_distance_scale_m
+        self._sectors = row[:N_SECTORS]
+        self._rest = row[N_SECTORS:]
+        exact = float(np.float32(self.max_range)) == self.max_range
+        self._max_range32 = np.array(self.max_range, dtype=np.float32) if exact else None
+
+    def write(
+        self,
+        distances: FloatArray,
+        x: float,
+        y: float,
+        yaw: float,
+        gx: float,
+        gy: float,
+        prev_left: float,
+        prev_right: float,
+        distance: float,
+    ) -> None:
+        """Write the state of one step into :attr:`row`.
+
+        Args:
+            distances: the (9,) float32 sector distances, in [0, max_range].
+            distance: ``float(np.hypot(gx - x, gy - y))``.
+
+        Raises:
+            MaplessRuntimeError: the state is not finite (as :func:`state_from_floats`).
+        """
+        rest = _goal_and_previous(x, y, yaw, gx, gy, prev_left, prev_right, self.scale, distance)
+        if not math.isfinite(rest[0] + rest[1] + rest[2]):  # the previous action is sanitized
+            raise _not_finite()
+        if self._max_range32 is not None:
+            np.divide(distances, self._max_range32, self._sectors)
+        else:
+            max_range = self.max_range
+            values = []
+            for r in distances.tolist():
+                v = r / max_range
+                values.append(0.0 if v < 0.0 else 1.0 if v > 1.0 else v)
+            if not math.isfinite(math.fsum(values)):
+                raise _not_finite()
+            self._sectors[:] = values
+        self._rest[:] = rest

@@ -1,11 +1,13 @@
 """The controller's per-scan shortcuts give the contract's numbers, exactly.
 
 ``OneScanSectors`` (the cached (9, K) beam index with preallocated masks), ``state_from_floats``
-(the state from Python floats), ``command_from_pair`` (the command from two floats) and
+(the state from Python floats), ``OneStateWriter`` (the state written into the policy's bound
+onnxruntime input), ``command_from_pair`` (the command from two floats) and
 ``new_step_result`` (a StepResult filled in one dict update) each replace a general function on
-the robot's per-scan path. Each is compared here with the general function on the same machine:
-on hypothesis scans with every kind of reading (NaN, ±inf, 0, out of range) and on every scan
-of the real recordings in ../shared/data/bags.
+the robot's per-scan path; the controller running ``OnnxPolicy`` through its bound buffers
+(``single_step_io``) gives what it gives through ``OnnxPolicy.act``. Each is compared here
+with the general function on the same machine: on hypothesis scans with every kind of reading
+(NaN, ±inf, 0, out of range) and on every scan of the real recordings in ../shared/data/bags.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from hypothesis import strategies as st
 from test_contract_properties import same, scans
 from test_contract_real_bags import read_scans
 
+from mapless.runtime.assets import POLICY_NAME, asset
 from mapless.runtime.contract import (
     Contract,
     OneScanSectors,
@@ -37,7 +40,11 @@ from mapless.runtime.contract import (
     sectors_from_ranges,
     state_from_floats,
 )
+from mapless.runtime.controller import Controller, ControllerConfig
 from mapless.runtime.controller.types import ControllerState, Fault, StepResult, new_step_result
+from mapless.runtime.errors import MaplessRuntimeError
+from mapless.runtime.onnx_policy import OnnxPolicy
+from mapless.runtime.state import OneStateWriter
 
 PROPS = settings(max_examples=100, deadline=None)
 
@@ -149,6 +156,82 @@ def test_state_from_floats_equals_build_states(
     distance = float(np.hypot(goal[0] - pose[0], goal[1] - pose[1]))
     again = state_from_floats(s32.tolist(), *pose, *goal, *prev, contract, distance=distance)
     np.testing.assert_array_equal(again, expected)
+
+
+@PROPS
+@given(
+    st.lists(st.floats(0.0, 10.0, width=32), min_size=9, max_size=9),
+    st.tuples(finite, finite, st.floats(-10.0, 10.0)),
+    st.tuples(finite, finite),
+    st.tuples(st.floats(-1.5, 1.5) | st.just(math.nan), st.floats(-1.5, 1.5)),
+    st.sampled_from([3.5, 3.3, 8.0]),  # 3.3 is not a float32 number: the Python loop
+)
+def test_one_state_writer_equals_build_states(
+    sectors: list[float],
+    pose: tuple[float, float, float],
+    goal: tuple[float, float],
+    prev: tuple[float, float],
+    max_range: float,
+) -> None:
+    contract = Contract(max_range_m=max_range)
+    # sector distances lie in [0, max_range] (float32), as compute_sectors gives them
+    s32 = np.minimum(np.asarray(sectors, dtype=np.float32), np.float32(max_range))
+    expected = build_states(s32[None], [pose], [goal], [prev], contract)[0]
+    row = np.full(14, np.nan, dtype=np.float32)
+    distance = float(np.hypot(goal[0] - pose[0], goal[1] - pose[1]))
+    OneStateWriter(contract, row).write(s32, *pose, *goal, *prev, distance)
+    np.testing.assert_array_equal(row, expected)
+
+
+def test_one_state_writer_refuses_what_state_from_floats_refuses() -> None:
+    row = np.zeros(14, dtype=np.float32)
+    writer = OneStateWriter(Contract(), row)
+    s32 = np.ones(9, dtype=np.float32)
+    with pytest.raises(MaplessRuntimeError, match="state is not finite"):
+        writer.write(s32, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, math.nan)
+    with pytest.raises(MaplessRuntimeError, match="state is not finite"):
+        state_from_floats(s32.tolist(), 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, Contract(), math.nan)
+    with pytest.raises(MaplessRuntimeError, match=r"\(14,\) float32"):
+        OneStateWriter(Contract(), np.zeros(14, dtype=np.float64))
+
+
+class ActOnly:
+    """The same policy seen only through ``act`` (no ``single_step_io``)."""
+
+    def __init__(self, policy: OnnxPolicy) -> None:
+        self.policy = policy
+
+    def act(self, state: np.ndarray) -> np.ndarray:
+        return self.policy.act(state)
+
+
+def test_controller_bound_onnx_path_equals_act() -> None:
+    """The controller running OnnxPolicy on its bound buffers gives, field by field and bit
+    for bit, what the same policy gives through act(); every result keeps its own arrays."""
+    from mapless.bench.latency_measure import make_scans
+
+    policy = OnnxPolicy(asset(POLICY_NAME))
+    fast, slow = Controller(policy, ControllerConfig()), Controller(ActOnly(policy))
+    scans = make_scans(360, count=16)
+    results = []
+    for ctrl in (fast, slow):
+        ctrl.set_goal(3.0, 2.0)
+        got = []
+        for j in range(48):
+            stamp = 0.2 * (j + 1)
+            ctrl.update_odom(0.05 * (j % 7), -0.03 * (j % 5), 0.2 * (j % 11), stamp)
+            got.append(ctrl.on_scan(scans[j % len(scans)], stamp))
+        results.append(got)
+    assert fast._bound_run is not None and slow._bound_run is None
+    for a, b in zip(*results, strict=True):
+        assert a.state is b.state is ControllerState.RUNNING and a.fault is b.fault
+        for name in ("obs", "raw_action"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        for name in ("action", "wheel_mps", "wheel_radps", "linear_x", "angular_z"):
+            np.testing.assert_array_equal(getattr(a.command, name), getattr(b.command, name))
+    first = results[0]
+    assert len({id(r.obs) for r in first}) == len({id(r.raw_action) for r in first}) == 48
+    assert not np.array_equal(first[0].obs, first[1].obs)  # not views of one buffer
 
 
 @PROPS

@@ -41,7 +41,6 @@ from mapless.runtime.contract import (
     sanitize_pair,
     sector_layout,
     sectors_one_scan,
-    state_from_floats,
     zero_command,
 )
 from mapless.runtime.controller import batch
@@ -61,6 +60,7 @@ from mapless.runtime.controller.types import (
 )
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.history import OneHistory
+from mapless.runtime.state import OneStateWriter
 
 logger = logging.getLogger(__name__)
 
@@ -138,6 +138,13 @@ class Controller:
         self._history = (
             OneHistory(self.contract.history, STATE_DIM) if self.contract.history > 1 else None
         )
+        self._rate_open = True  # the scan rate is judged on the first 20 periods only
+        # The per-scan state row and, for a policy that offers it (OnnxPolicy), its bound
+        # onnxruntime input and output: see _single_step_io.
+        self._io_policy: Policy | None = None
+        self._writer = OneStateWriter(self.contract, np.zeros(STATE_DIM, dtype=np.float32))
+        self._bound_out: npt.NDArray[np.float32] | None = None
+        self._bound_run: Callable[[], None] | None = None
 
     # ------------------------------------------------------------------ inputs
 
@@ -293,6 +300,7 @@ class Controller:
 
     def _track_rate(self, stamp_s: float) -> None:
         if len(self._periods) >= 20:
+            self._rate_open = False
             return  # the rate was judged on the first 20 periods; don't grow the list forever
         if self.last_scan_s is not None and stamp_s > self.last_scan_s:
             self._periods.append(stamp_s - self.last_scan_s)
@@ -306,6 +314,23 @@ class Controller:
                     f"({1 / expected:.1f} Hz); its behaviour may differ from simulation"
                 )
                 logger.warning(self.rate_warning)
+
+    def _single_step_io(self) -> OneStateWriter:
+        """Where this scan's state goes, for the current policy: straight into the bound
+        onnxruntime input of a policy with ``single_step_io()`` (:class:`OnnxPolicy`), which
+        the controller then runs itself; else into a row of its own, copied and handed to
+        ``policy.act``. With stacked history the policy's input is the stack, so it is
+        always ``act``. Rebuilt whenever ``self.policy`` is another object."""
+        policy = self.policy
+        self._io_policy = policy
+        io = getattr(policy, "single_step_io", None)
+        bound = io() if callable(io) and self._history is None else None
+        if bound is not None and bound[0].shape == (STATE_DIM,) and bound[1].shape == (2,):
+            row, self._bound_out, self._bound_run = bound
+        else:
+            row, self._bound_out, self._bound_run = np.zeros(STATE_DIM, np.float32), None, None
+        self._writer = OneStateWriter(self.contract, row)
+        return self._writer
 
     def on_scan(self, scan: Any, stamp_s: float) -> StepResult:
         """Run one control step for a new scan received at ``stamp_s`` (caller's clock).
@@ -326,7 +351,8 @@ class Controller:
         if stamp_s is None or not math.isfinite(stamp_s):
             detail = invalid_detail("scan stamp", stamp_in)
             return self._stop(Fault.STAMP_INVALID, detail, result_stamp(stamp_in))
-        self._track_rate(stamp_s)
+        if self._rate_open:
+            self._track_rate(stamp_s)
         self.last_scan_s = stamp_s
         expected = self.config.expected_frame
         if expected:
@@ -371,24 +397,23 @@ class Controller:
             return self._result(state, fault, detail, stamp_s, **extra)
         assert pose is not None and goal is not None
         prev_left, prev_right = self.prev_action.tolist()
-        obs = state_from_floats(
-            sectors.distances.tolist(),
-            *pose,
-            *goal,
-            prev_left,
-            prev_right,
-            self.contract,
-            distance=goal_distance,
-        )
+        writer = self._writer if self._io_policy is self.policy else self._single_step_io()
+        writer.write(sectors.distances, *pose, *goal, prev_left, prev_right, goal_distance)
+        obs = writer.row.copy()
         if self._history is not None:
             obs = self._history.observe(obs)
+        run = self._bound_run
         t0 = time.perf_counter()
         try:
-            out = self.policy.act(obs)
-            if type(out) is np.ndarray and out.dtype == np.float32 and out.ndim == 1:
-                raw = out  # what OnnxPolicy returns: no conversion needed
+            if run is not None:  # OnnxPolicy: the state is already in its bound input
+                run()
+                raw = self._bound_out.copy()  # type: ignore[union-attr]
             else:
-                raw = np.asarray(out, dtype=np.float32).reshape(-1)
+                out = self.policy.act(obs)
+                if type(out) is np.ndarray and out.dtype == np.float32 and out.ndim == 1:
+                    raw = out  # no conversion needed
+                else:
+                    raw = np.asarray(out, dtype=np.float32).reshape(-1)
         except Exception as exc:  # any policy failure must stop the robot
             return self._stop(
                 Fault.POLICY_ERROR,
