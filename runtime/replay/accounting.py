@@ -105,11 +105,21 @@ class MessageAccount:
             self.read_error = f"{type(exc).__name__}: {text[:300]}"
             logger.debug("reading %s stopped: %s", self.bag, self.read_error)
         finally:
-            self.last_t_ns = t_ns
-            for acc in self.topics.values():
-                acc.read = len(acc.times)
-            if any(a.missing for a in self.topics.values()):
-                self._chunk_notes = self._mcap_chunks()  # while the reader is open
+            self._finish(t_ns)
+
+    def record(self, times: dict[str, list[int]], last_t_ns: int | None) -> None:
+        """Count messages read another way than :meth:`messages` (a ROS 1 bag read column
+        by column): ``times`` per topic, in read order, and the last recording time."""
+        for topic, acc in self.topics.items():
+            acc.times.extend(times.get(topic, ()))
+        self._finish(last_t_ns)
+
+    def _finish(self, last_t_ns: int | None) -> None:
+        self.last_t_ns = last_t_ns
+        for acc in self.topics.values():
+            acc.read = len(acc.times)
+        if any(a.missing for a in self.topics.values()):
+            self._chunk_notes = self._mcap_chunks()  # while the reader is open
 
     def undecodable(self, topic: str, t_ns: int) -> None:
         """Count a message that was read but could not be decoded."""

@@ -10,6 +10,7 @@ written to it, in recording order.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import time
@@ -17,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from mapless.runtime.controller import BatchResult, Controller
 from mapless.runtime.replay.accounting import MessageAccount
@@ -31,6 +33,7 @@ from mapless.runtime.replay.cdr import (
 )
 from mapless.runtime.replay.messages import LASER_SCAN, ODOMETRY, TF_MESSAGE, TF_TOPICS, TWIST
 from mapless.runtime.replay.output_bag import OutputBag
+from mapless.runtime.replay.ros1_columns import Ros1Columns, read_ros1_columns
 from mapless.runtime.replay.table import StepTable
 
 logger = logging.getLogger(__name__)
@@ -118,6 +121,12 @@ class ReplayLoop:
         """Read every message of the chosen topics, in recording order."""
         scan_name = self.topics.scan.name
         odom_name = self.topics.odom.name if self.topics.odom is not None else None
+        if self._ros1 and self.out_bag is None:
+            columns = read_ros1_columns(self.reader, self.account.connections, scan_name, odom_name)
+            if columns is not None:
+                self.account.record(columns.times, columns.last_t_ns)
+                self._run_columns(columns)
+                return
         for conn, t_ns, raw in self.account.messages():
             topic = conn.topic
             if topic == scan_name:
@@ -200,34 +209,104 @@ class ReplayLoop:
 
     # ----------------------------------------------------------------------- batches
 
-    def _flush(self) -> None:
-        """Run the pending scans through the controller; write the output bag up to here."""
+    def _run_columns(self, c: Ros1Columns) -> None:
+        """The scans, odometry and commands of a bag read column-wise, through the controller
+        in the batches the message-by-message loop forms (same keys, same sizes)."""
+        self.odom_count = len(c.odom_pose)
+        self.cmd_ns, self.cmd_values = c.cmd_t_ns, c.cmd_values
+        n = c.scan_t_ns.size
+        if self.have_odom:  # the latest finite odometry before each scan, as _on_odom keeps it
+            odom = np.array(c.odom_pose, dtype=np.float64).reshape(-1, 3)
+            finite = np.isfinite(odom).all(axis=1)
+            self.bad_odom = int(np.count_nonzero(~finite))
+            latest = np.searchsorted(c.odom_pos[finite], c.scan_pos) - 1
+            poses, pose_s = np.full((n, 3), np.nan), np.full(n, np.nan)
+            known = np.flatnonzero(latest >= 0)
+            poses[known] = odom[finite][latest[known]]
+            pose_s[known] = np.asarray(c.odom_t_ns, dtype=np.int64)[finite][latest[known]] * 1e-9
+        else:  # a robot standing still at the origin, always fresh
+            poses = np.zeros((n, 3))
+            pose_s = c.scan_t_ns * 1e-9
+        # a batch ends where the key of _on_scan changes (float ==, so NaN fields end one at
+        # every scan) or after REPLAY_BATCH scans
+        new_key = np.ones(n, dtype=np.bool_)
+        with np.errstate(invalid="ignore"):
+            new_key[1:] = (c.scan_fields[1:] != c.scan_fields[:-1]).any(axis=1)
+        new_key[1:] |= c.scan_count[1:] != c.scan_count[:-1]
+        frames = c.scan_frame
+        if frames.count(frames[0]) != n:
+            new_key[1:] |= np.array([a != b for a, b in itertools.pairwise(frames)], dtype=np.bool_)
+        starts = np.flatnonzero(new_key).tolist()
+        t_ns = c.scan_t_ns.tolist()
+        stamps = c.scan_stamp_s.tolist()
+        fields = c.scan_fields.tolist()
+        counts = c.scan_count.tolist()
+        pose_list = pose_s.tolist()
+        for a, end in zip(starts, [*starts[1:], n], strict=True):
+            for b0 in range(a, end, REPLAY_BATCH):
+                b = min(b0 + REPLAY_BATCH, end)
+                a_min, a_inc, r_min, r_max = fields[b0]
+                self._log_progress()
+                beams = counts[b0]
+                ranges = (
+                    c.scan_ranges[b0:b]
+                    if isinstance(c.scan_ranges, np.ndarray)
+                    else _join_ranges(c.scan_ranges[b0:b], beams)
+                )
+                self._run_batch(
+                    (a_min, a_inc, r_min, r_max, beams, frames[b0]),
+                    t_ns[b0:b],
+                    stamps[b0:b],
+                    ranges,
+                    poses[b0:b],
+                    pose_list[b0:b],
+                )
+
+    def _log_progress(self) -> None:
         now = time.perf_counter()
         if now > self._next_log:
             self._next_log = now + PROGRESS_EVERY_S
             logger.info("%s: %d of %d scans replayed", self.label, self.table.n, self.total)
+
+    def _run_batch(
+        self,
+        key: tuple[Any, ...],
+        t_ns: list[int],
+        stamps: list[float],
+        ranges: npt.NDArray[np.float32],
+        poses: npt.NDArray[np.float64],
+        pose_s: list[float],
+    ) -> BatchResult:
+        """Scans of one geometry (``key``, as _on_scan forms it) through the controller, and
+        their rows into the table; ``ranges``: (N, beams)."""
+        a_min, a_inc, r_min, r_max, beams, frame = key
+        batch = self.controller.on_scan_batch(
+            ranges,
+            a_min,
+            a_inc,
+            r_min,
+            r_max,
+            np.array(t_ns, dtype=np.int64) * 1e-9,
+            poses,
+            pose_s,
+            frame_id=frame,
+        )
+        self.table.append_batch(t_ns, stamps, beams, batch, poses)
+        return batch
+
+    def _flush(self) -> None:
+        """Run the pending scans through the controller; write the output bag up to here."""
+        self._log_progress()
         pending = self._pending
         batch: BatchResult | None = None
         if pending and self._pending_key is not None:
-            a_min, a_inc, r_min, r_max, beams, frame = self._pending_key
-            # One array for the batch from the scans' range bytes (one copy, no per-scan
-            # numpy call).
-            ranges = np.frombuffer(b"".join([row[2] for row in pending]), dtype="<f4")
-            ranges = ranges.reshape(len(pending), beams)
-            poses = np.array([row[3] for row in pending], dtype=np.float64)
-            batch = self.controller.on_scan_batch(
-                ranges,
-                a_min,
-                a_inc,
-                r_min,
-                r_max,
-                np.array([row[0] for row in pending], dtype=np.int64) * 1e-9,
-                poses,
+            batch = self._run_batch(
+                self._pending_key,
+                [row[0] for row in pending],
+                [row[1] for row in pending],
+                _join_ranges([row[2] for row in pending], self._pending_key[4]),
+                np.array([row[3] for row in pending], dtype=np.float64),
                 [row[4] for row in pending],
-                frame_id=frame,
-            )
-            self.table.append_batch(
-                [row[0] for row in pending], [row[1] for row in pending], beams, batch, poses
             )
         if self.out_bag is not None:  # everything recorded up to here, in recording order
             goal = self.controller.goal
@@ -242,3 +321,10 @@ class ReplayLoop:
                 raise write_error(self.out_dir, exc) from None
             self._outbox.clear()
         pending.clear()
+
+
+def _join_ranges(ranges: list[Any], beams: int) -> npt.NDArray[np.float32]:
+    """One (N, beams) array from N scans' little-endian float32 range bytes (one copy, no
+    numpy call per scan)."""
+    joined: npt.NDArray[np.float32] = np.frombuffer(b"".join(ranges), dtype="<f4")
+    return joined.reshape(len(ranges), beams)
