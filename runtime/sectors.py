@@ -325,11 +325,11 @@ def sectors_from_ranges(
         return _sectors_one(r, layout, lo, hi, max_r)
     n = r2.shape[0]
     if layout.starts.size == N_SECTORS:
-        out = np.ascontiguousarray(_covered_minima(r2, layout, lo, hi, max_r))
+        out = np.ascontiguousarray(_covered_minima_rows(r2, layout, lo, hi, max_r))
     else:
         out = np.full((n, N_SECTORS), np.inf, dtype=np.float32)
         if layout.order.size:
-            out[:, layout.covered] = _covered_minima(r2, layout, lo, hi, max_r)
+            out[:, layout.covered] = _covered_minima_rows(r2, layout, lo, hi, max_r)
     blind = out == _INF32  # sector distances are never NaN or -inf
     out[blind] = max_r
     fault: npt.NDArray[np.bool_] = np.asarray(blind.all(axis=1), dtype=np.bool_)
@@ -339,6 +339,32 @@ def sectors_from_ranges(
 
 
 _INF32 = np.float32(np.inf)
+
+
+#: :func:`_covered_minima` takes at most this many scans at once (its (beam, scan) copy of
+#: them then stays in the CPU's cache: 40,000 real Hokuyo scans of 512 beams take 81 ms in
+#: blocks of 256, 127 ms in blocks of 8,192; AMD EPYC VM). Each scan's sectors depend on that
+#: scan alone, so the blocks change no result.
+SECTOR_ROWS = 256
+
+
+def _covered_minima_rows(
+    r2: npt.NDArray[np.float32],
+    layout: SectorLayout,
+    lo: np.float32,
+    hi: np.float32,
+    max_r: np.float32,
+) -> npt.NDArray[np.float32]:
+    """:func:`_covered_minima` in blocks of at most SECTOR_ROWS scans."""
+    n = r2.shape[0]
+    if n <= SECTOR_ROWS:
+        return _covered_minima(r2, layout, lo, hi, max_r)
+    return np.concatenate(
+        [
+            _covered_minima(r2[a : a + SECTOR_ROWS], layout, lo, hi, max_r)
+            for a in range(0, n, SECTOR_ROWS)
+        ]
+    )
 
 
 def _covered_minima(

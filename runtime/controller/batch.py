@@ -478,8 +478,13 @@ def _run_policy_steps(
     return int(rows[bad[0]]) if bad.size else None
 
 
-#: Batched inference runs over windows of at most this many consecutive running steps.
-SETTLE_WINDOW = 128
+#: Batched inference runs over windows of at most this many consecutive running steps
+#: (only the rows whose guess changed run again, so a wide window costs little).
+SETTLE_WINDOW = 8192
+#: A run whose rows keep changing (more than SETTLE_EFFORT runs per row settled and in the
+#: window) narrows its window, down to this many rows.
+SETTLE_MIN_WINDOW = 32
+SETTLE_EFFORT = 4
 #: How many rows of the first batched run are checked against one-row ``act`` calls.
 _INDEPENDENCE_CHECKS = 4
 
@@ -568,13 +573,14 @@ def _settle_batched(
 
     Each state holds the previous step's commanded action, so step k's input depends on
     step k-1's output. Within a run of consecutive policy steps this iterates (Jacobi): every
-    row of a window is run with the commanded action the previous run gave its predecessor
-    as a guess. The first row's input is known exactly; a row's input is exact when its
-    predecessor's was and the guess equals, bit for bit, the commanded action that the
-    predecessor's output gives. Those rows are settled (their results are then exactly the
-    one-step results, since a batched run equals one-row runs row for row) and the window
-    moves on; the rest is run again with the new guesses. Every run settles at least its
-    first row, and in practice most of a window within a few runs.
+    row of a window holds a guess of its previous action (at first the action held, then
+    the commanded action its predecessor's latest output gives) and is run again only when
+    that guess changed, bit for bit, since the row was last run: a row's output depends on
+    nothing else. The first row's input is known exactly; a row's input is exact when its
+    predecessor's was and its guess equals its predecessor's commanded action. Those rows
+    are settled (their results are then exactly the one-step results, since a batched run
+    equals one-row runs row for row) and the window moves on. Every call settles at least
+    its first row, and in practice rows settle after a few runs each.
 
     Returns the first row not settled (``candidate.size`` when all are) and the commanded
     action that precedes it; the caller finishes from there one step at a time (a policy
@@ -584,54 +590,91 @@ def _settle_batched(
     idx = np.flatnonzero(candidate)
     if not idx.size:
         return n, prev
-    act = ctrl.policy.act
-    robot = ctrl.robot
-    clock = time.perf_counter
-    cols = slice(STATE_DIM - ACTION_DIM, STATE_DIM)
     breaks = np.flatnonzero(np.diff(idx) != 1) + 1
     starts = idx[np.concatenate(([0], breaks))].tolist()
     ends = (idx[np.concatenate((breaks - 1, [idx.size - 1]))] + 1).tolist()
-    guess = np.zeros((n, ACTION_DIM), dtype=np.float32)
     zero = np.zeros(ACTION_DIM, dtype=np.float64)
     p64 = prev if starts[0] == 0 else zero
     for a, b in zip(starts, ends, strict=True):
         if a > 0:
             p64 = zero  # the step before a run of policy steps stopped: previous action 0
-        p32 = p64.astype(np.float32)
-        done = a
-        guess[a:b] = p32  # the first guess: the action held
-        while done < b:
-            end = min(done + SETTLE_WINDOW, b)
-            x = obs[done:end]
-            x[0, cols] = p32
-            x[1:, cols] = guess[done : end - 1]
-            t0 = clock()
-            try:
-                out = np.asarray(act(x), dtype=np.float32)
-            except Exception:  # the one-step loop names the failure and stops the robot
-                return done, p64
-            dt = clock() - t0
-            if out.shape != (end - done, ACTION_DIM) or not _rows_agree(ctrl, x, out):
-                return done, p64
-            finite = np.asarray(np.isfinite(out).all(axis=1), dtype=np.bool_)
-            command = commanded_actions(out, robot)
-            command32 = command.astype(np.float32)
-            # row j + 1's input is exact when row j's was, row j's action is finite and
-            # the guess fed to row j + 1 is row j's commanded action
-            good = finite[:-1] & (_bits(command32[:-1]) == _bits(guess[done : end - 1])).all(axis=1)
-            wrong = np.flatnonzero(~good)
-            m = int(wrong[0]) + 1 if wrong.size else end - done  # rows with exact inputs
-            k = m if finite[m - 1] else m - 1  # ... and a finite action
-            if k:
-                rows = slice(done, done + k)
-                raw_actions[rows] = out[:k]
-                running[rows] = True
-                inference[rows] = dt / k
-                p32 = command32[k - 1]
-                p64 = command[k - 1].copy()
-            if k < m:  # a non-finite action: the one-step loop makes it a policy fault
-                return done + k, p64
-            guess[done:end] = command32
-            guess[end : min(end + SETTLE_WINDOW, b)] = command32[-1]
-            done += k
+        stop, p64 = _settle_run(ctrl, a, b, p64, obs, raw_actions, inference, running)
+        if stop < b:
+            return stop, p64
     return n, p64
+
+
+def _settle_run(
+    ctrl: Controller,
+    a: int,
+    b: int,
+    p64: npt.NDArray[np.float64],
+    obs: npt.NDArray[np.float32],
+    raw_actions: npt.NDArray[np.float32],
+    inference: npt.NDArray[np.float64],
+    running: npt.NDArray[np.bool_],
+) -> tuple[int, npt.NDArray[np.float64]]:
+    """:func:`_settle_batched` for one run of policy steps, rows ``a:b`` (``p64``: the
+    commanded action before row ``a``). Returns the first row not settled and the commanded
+    action before it."""
+    act = ctrl.policy.act
+    robot = ctrl.robot
+    clock = time.perf_counter
+    cols = slice(STATE_DIM - ACTION_DIM, STATE_DIM)
+    k = b - a
+    x_run = obs[a:b]
+    guess = np.empty((k, ACTION_DIM), dtype=np.float32)
+    guess[:] = p64.astype(np.float32)  # the first guess: the action held
+    out = np.empty((k, ACTION_DIM), dtype=np.float32)
+    command = np.empty((k, ACTION_DIM), dtype=np.float64)
+    command32 = np.empty((k, ACTION_DIM), dtype=np.float32)
+    fresh = np.zeros(k, dtype=np.bool_)  # out[j] is the output for the input guess[j]
+    done = seen = 0  # rows settled; rows run at least once
+    window, effort = SETTLE_WINDOW, 0
+    while done < k:
+        end = min(done + window, k)
+        if end > seen:  # rows new to the window: their predecessor's latest command
+            if seen:
+                guess[seen:end] = command32[seen - 1]
+            seen = end
+        rows = done + np.flatnonzero(~fresh[done:end])
+        effort += rows.size
+        x = x_run[rows]
+        x[:, cols] = guess[rows]
+        t0 = clock()
+        try:
+            y = np.asarray(act(x), dtype=np.float32)
+        except Exception:  # the one-step loop names the failure and stops the robot
+            return a + done, p64
+        dt = clock() - t0
+        if y.shape != (rows.size, ACTION_DIM) or not _rows_agree(ctrl, x, y):
+            return a + done, p64
+        out[rows] = y
+        c = commanded_actions(y, robot)
+        command[rows] = c
+        command32[rows] = c
+        fresh[rows] = True
+        # each row's new guess: its predecessor's commanded action; run again if it changed
+        new = command32[done : end - 1]
+        changed = (_bits(new) != _bits(guess[done + 1 : end])).any(axis=1)
+        guess[done + 1 : end] = new
+        fresh[done + 1 : end] &= ~changed
+        # rows settle up to the first that must run again, or the first non-finite action
+        bad = ~fresh[done:end]
+        bad[1:] |= ~np.isfinite(out[done : end - 1]).all(axis=1)
+        first = np.flatnonzero(bad)
+        m = int(first[0]) if first.size else end - done  # rows with exact inputs (>= 1)
+        settled = m if np.isfinite(out[done + m - 1]).all() else m - 1  # ... a finite action
+        if settled:
+            rows_s = slice(a + done, a + done + settled)
+            obs[rows_s, cols] = guess[done : done + settled]
+            raw_actions[rows_s] = out[done : done + settled]
+            running[rows_s] = True
+            inference[rows_s] = dt / settled
+            p64 = command[done + settled - 1].copy()
+        if settled < m:  # a non-finite action: the one-step loop makes it a policy fault
+            return a + done + settled, p64
+        done += settled
+        if effort > SETTLE_EFFORT * (done + window) and window > SETTLE_MIN_WINDOW:
+            window = max(window // 4, SETTLE_MIN_WINDOW)  # slow to settle: fewer rows at once
+    return b, p64

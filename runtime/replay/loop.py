@@ -39,7 +39,7 @@ from mapless.runtime.replay.table import StepTable
 logger = logging.getLogger(__name__)
 
 #: Consecutive scans of one geometry go to the controller in batches of at most this many.
-REPLAY_BATCH = 1024
+REPLAY_BATCH = 8192
 #: Long replays log their progress this often (seconds).
 PROGRESS_EVERY_S = 10.0
 
@@ -248,16 +248,11 @@ class ReplayLoop:
                 a_min, a_inc, r_min, r_max = fields[b0]
                 self._log_progress()
                 beams = counts[b0]
-                ranges = (
-                    c.scan_ranges[b0:b]
-                    if isinstance(c.scan_ranges, np.ndarray)
-                    else _join_ranges(c.scan_ranges[b0:b], beams)
-                )
                 self._run_batch(
                     (a_min, a_inc, r_min, r_max, beams, frames[b0]),
                     t_ns[b0:b],
                     stamps[b0:b],
-                    ranges,
+                    c.ranges(b0, b, beams),
                     poses[b0:b],
                     pose_list[b0:b],
                 )

@@ -54,8 +54,8 @@ class Ros1Columns:
         scan_t_ns, scan_stamp_s: per scan, recording time and header stamp (seconds).
         scan_fields: per scan (angle_min, angle_increment, range_min, range_max) as float32
             values, (N, 4); scan_count: beams per scan; scan_frame: frame_id per scan.
-        scan_ranges: the ranges, (N, beams) float32 when every scan has the same number of
-            beams, else each scan's little-endian float32 bytes (slices of the chunks).
+        pieces: per chunk, (rows of its scans, the chunk's bytes, offsets of their ranges):
+            :meth:`ranges` copies them out batch by batch.
         scan_pos, odom_pos: positions of the scans and odometry messages in read order.
         odom_t_ns, odom_pose: recording time and (x, y, yaw) of each odometry message.
         cmd_t_ns, cmd_values: recording time and (linear.x, angular.z) of each command.
@@ -68,13 +68,31 @@ class Ros1Columns:
     scan_fields: npt.NDArray[np.float32]
     scan_count: npt.NDArray[np.int64]
     scan_frame: list[str]
-    scan_ranges: npt.NDArray[np.float32] | list[Any]
+    pieces: list[tuple[npt.NDArray[np.int64], Any, npt.NDArray[np.int64]]]
     scan_pos: npt.NDArray[np.int64]
     odom_pos: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     odom_t_ns: list[int] = field(default_factory=list)
     odom_pose: list[tuple[float, float, float]] = field(default_factory=list)
     cmd_t_ns: list[int] = field(default_factory=list)
     cmd_values: list[tuple[float, float]] = field(default_factory=list)
+    _buffer: npt.NDArray[np.float32] = field(
+        default_factory=lambda: np.zeros((0, 0), dtype=np.float32)
+    )
+
+    def ranges(self, a: int, b: int, beams: int) -> npt.NDArray[np.float32]:
+        """The ranges of scans ``a:b``, which have ``beams`` beams each, as (b - a, beams)
+        float32, in a buffer that the next call overwrites (one buffer for every batch: a
+        new 16 MB array per batch costs more in page faults than the copy itself)."""
+        buf = self._buffer
+        if buf.shape[0] < b - a or buf.shape[1] != beams:
+            buf = self._buffer = np.empty((b - a, beams), dtype=np.float32)
+        out = buf[: b - a]
+        for rows, raw, first in self.pieces:
+            if rows[-1] < a or rows[0] >= b:
+                continue
+            lo, hi = np.searchsorted(rows, [a, b]).tolist()
+            _fill_ranges(out, rows[lo:hi] - a, raw, first[lo:hi], beams)
+        return out
 
 
 class _Unsupported(Exception):
@@ -268,7 +286,7 @@ def _read(
     fields = np.empty((n_scans, 4), dtype=np.float32)
     count = np.empty(n_scans, dtype=np.int64)
     frames: list[str] = [""] * n_scans
-    pieces: list[tuple[Any, bytes, Any, Any]] = []  # per chunk: scan rows, chunk, offsets, beams
+    pieces: list[tuple[Any, Any, Any]] = []  # per chunk: scan rows, chunk, range offsets
     other: dict[int, Any] = {}  # message -> its data (odometry and commands)
     # the messages of each chunk (several chunks when times overlap), read chunk by chunk
     # the file mapped, not read: uncompressed chunks are used where they lie
@@ -289,26 +307,13 @@ def _read(
             stamp_s[s_rows], fields[s_rows], count[s_rows] = st, fi, co
             for j, frame in zip(s_rows.tolist(), fr, strict=True):
                 frames[j] = frame
-            pieces.append((s_rows, raw, first, co))
+            pieces.append((s_rows, raw, first))
         view = memoryview(raw)
         for m, a, ln in zip(
             rows[~scans].tolist(), at[~scans].tolist(), length[~scans].tolist(), strict=True
         ):
             other[m] = view[a : a + ln]
 
-    beams = int(count[0]) if n_scans else 0
-    if n_scans and (count == beams).all():  # one (N, beams) array: batches are its slices
-        ranges: Any = np.empty((n_scans, beams), dtype=np.float32)
-        for s_rows, raw, first, _ in pieces:
-            _fill_ranges(ranges, s_rows, raw, first, beams)
-    else:  # scans of several beam counts: each scan's range bytes
-        ranges = [None] * n_scans
-        for s_rows, raw, first, co in pieces:
-            view = memoryview(raw)
-            for j, a, b in zip(
-                s_rows.tolist(), first.tolist(), (first + 4 * co).tolist(), strict=True
-            ):
-                ranges[j] = view[a:b]
     times = {topic: t_ns[topic_k == k].tolist() for k, topic in enumerate(topics)}
     t_list = t_ns.tolist()
     columns = Ros1Columns(
@@ -319,7 +324,7 @@ def _read(
         scan_fields=fields,
         scan_count=count,
         scan_frame=frames,
-        scan_ranges=ranges,
+        pieces=pieces,
         scan_pos=np.flatnonzero(is_scan),
     )
     odom_pos: list[int] = []

@@ -184,7 +184,6 @@ def write_steps_csv(table: StepTable, path: Path) -> None:
         ("%.9g", c("recorded")),
         ("%.3f", (c("inference_s") * 1e6)[:, None]),
     ]
-    formats = [f for f, a in numbers for _ in range(a.shape[1])]
     # step and bag time (ns, beyond float64's exact integers) are formatted from ints; the 9
     # blind flags and scan_fault as one of 1024 precomputed strings.
     flag_bits = c("blind").astype(np.int64) @ (1 << np.arange(N_SECTORS)) + (
@@ -192,65 +191,55 @@ def write_steps_csv(table: StepTable, path: Path) -> None:
     )
     states = table.states()
     faults = table.faults()
+    times = c("bag_time_ns").tolist()
     with path.open("w", encoding="utf-8", newline="") as f:
         f.write(",".join(csv_columns()) + "\n")
         for a in range(0, n, CSV_CHUNK):
             b = min(a + CSV_CHUNK, n)
-            block = np.hstack([x[a:b].astype(np.float64) for _, x in numbers])
-            numbers_text = _number_text(block, formats)
-            times = c("bag_time_ns")[a:b].tolist()
-            flags = [_FLAG_TEXT[k] for k in flag_bits[a:b].tolist()]
-            f.write(
-                "".join(
-                    f"{a + k},{times[k]},{numbers_text[k]},{flags[k]},"
-                    f"{states[a + k]},{faults[a + k]}\n"
-                    for k in range(b - a)
-                )
-            )
+            # the chunk's text column by column, then joined row by row
+            columns: list[list[str]] = [list(map(str, range(a, b))), list(map(str, times[a:b]))]
+            for fmt, x in numbers:
+                block = x[a:b].astype(np.float64)
+                columns.extend(_column_text(block[:, j], fmt) for j in range(block.shape[1]))
+            columns.append([_FLAG_TEXT[k] for k in flag_bits[a:b].tolist()])
+            columns.append(states[a:b])
+            columns.append(faults[a:b])
+            f.write("\n".join(map(",".join, zip(*columns, strict=True))))
+            f.write("\n")
 
 
-#: A column of a chunk is formatted once per distinct value when a sample of it has at most
-#: this fraction of distinct values (recordings repeat values: quantized ranges, blind
-#: sectors at max range, held commands, a pose that does not change, missing values).
-DISTINCT_FRACTION = 0.25
+#: A column of a chunk is formatted once per distinct value unless a sample of it has more
+#: than this fraction of distinct values (recordings repeat values: quantized ranges, blind
+#: sectors at max range, held commands, a pose that does not change, missing values). Finding
+#: the distinct values (``np.unique``) costs about a sixth of formatting a value with ``%``,
+#: so it pays off unless nearly every value differs; a small sample of a column shows more
+#: distinct values than the whole chunk has.
+DISTINCT_FRACTION = 0.9
 _SAMPLE = 256
 
 
 def _number_text(block: npt.NDArray[np.float64], formats: list[str]) -> list[str]:
-    """A chunk's numbers, one comma-joined string per row, exactly as one ``%`` per row with
-    ``formats`` would write them, but faster on recorded data.
+    """Rows of numbers (one format per column) as comma-joined text, exactly as one ``%``
+    per row with ``formats`` would write them (what write_steps_csv does, column-wise)."""
+    columns = [_column_text(block[:, j], fmt) for j, fmt in enumerate(formats)]
+    return list(map(",".join, zip(*columns, strict=True)))
 
-    Columns with few distinct values (told apart by bit pattern, so -0.0 and 0.0 stay apart)
-    are formatted once per value. When most columns are like that, every column becomes text
-    and the rows are joined; otherwise the rest stay floats for one ``%`` per row (Python's
-    ``%`` formats a float in about 0.6x the time of a separate ``fmt % v``, a ``%s`` costs
-    about twice a join: the measured costs behind the 2.3 below)."""
-    k, m = block.shape
-    texts: dict[int, npt.NDArray[Any]] = {}
-    bits = block.view(np.int64)
+
+def _column_text(values: npt.NDArray[np.float64], fmt: str) -> list[str]:
+    """``fmt % v`` for each value of a column, formatting each distinct value (told apart by
+    bit pattern, so -0.0 and 0.0 stay apart) once when a sample shows few distinct values.
+
+    The rows are then joined column-wise (``zip`` of the column lists): building the rows
+    from a 2-D object array costs 2.7x as much (measured, 40,000 rows of 62 columns)."""
+    k = values.size
+    bits = values.view(np.int64)
     step = max(1, k // _SAMPLE)
-    for j in range(m):
-        if np.unique(bits[::step, j]).size > DISTINCT_FRACTION * min(k, _SAMPLE):
-            continue
-        distinct, where = np.unique(bits[:, j], return_inverse=True)
-        text = np.array([formats[j] % v for v in distinct.view(np.float64).tolist()], dtype=object)
-        texts[j] = text[where.reshape(-1)]
-    values = np.empty((k, m), dtype=object)
-    if len(texts) > 2.3 * (m - len(texts)):
-        for j in range(m):
-            values[:, j] = (
-                texts[j] if j in texts else [formats[j] % v for v in block[:, j].tolist()]
-            )
-        return [",".join(r) for r in values.tolist()]
-    row_formats = list(formats)
-    for j in range(m):
-        if j in texts:
-            values[:, j] = texts[j]
-            row_formats[j] = "%s"
-        else:
-            values[:, j] = block[:, j].tolist()
-    row_format = ",".join(row_formats)
-    return [row_format % tuple(r) for r in values.tolist()]
+    if np.unique(bits[::step]).size <= DISTINCT_FRACTION * min(k, _SAMPLE):
+        distinct, where = np.unique(bits, return_inverse=True)
+        text = np.array([fmt % v for v in distinct.view(np.float64).tolist()], dtype=object)
+        column: list[str] = text[where.reshape(-1)].tolist()
+        return column
+    return list(map(fmt.__mod__, values.tolist()))
 
 
 #: "b0,...,b8,scan_fault" for each 10-bit pattern of the blind flags and scan_fault.
