@@ -16,6 +16,9 @@ In the same run, each repeat measures, in fresh processes pinned to one core wit
   it, timed from process start to exit: interpreter start-up, imports, policy load, every
   scan through the controller, steps.csv and summary.json.
 
+Both run with Python's bytecode cache (as an installed package has it), in the work folder
+(``PYTHONPYCACHEPREFIX``), after one untimed warm-up run of each.
+
 It prints and writes to JSON the medians and the ratio ``mapless / floor`` (scans per second);
 the target is at least 0.5.
 """
@@ -198,10 +201,10 @@ def _mapless_command() -> list[str]:
     return [found]
 
 
-def _run(cmd: list[str]) -> tuple[float, str]:
+def _run(cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, str]:
     """Run a command; (wall seconds from start to exit, stdout)."""
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["no output"]
@@ -261,6 +264,14 @@ def run_bench(
             "--no-bag",
             "--force",
         ]
+        # Both run with Python's bytecode cache, as an installed package does (pip compiles
+        # it): in the work folder (PYTHONPYCACHEPREFIX), filled by one untimed run of each.
+        # Without it (PYTHONDONTWRITEBYTECODE=1, set in some CI and agent environments) every
+        # start of `mapless replay` compiles its ~40 modules from source.
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        env["PYTHONPYCACHEPREFIX"] = str(work / "pycache")
+        _run(floor_cmd, env)
+        _run(replay_cmd, env)
         load_start = _loadavg()
         floor_rates: list[float] = []
         floor_startup_rates: list[float] = []
@@ -269,14 +280,14 @@ def run_bench(
             order = ("floor", "mapless") if r % 2 == 0 else ("mapless", "floor")
             for which in order:
                 if which == "floor":
-                    wall, stdout = _run(floor_cmd)
+                    wall, stdout = _run(floor_cmd, env)
                     n, loop_s = stdout.split()
                     if int(n) != n_scans:
                         raise MaplessRuntimeError(f"floor read {n} scans, expected {n_scans}")
                     floor_rates.append(n_scans / float(loop_s))
                     floor_startup_rates.append(n_scans / wall)
                 else:
-                    wall, _ = _run(replay_cmd)
+                    wall, _ = _run(replay_cmd, env)
                     summary = json.loads((out / "summary.json").read_text())
                     if summary["n_scans"] != n_scans or summary["data_loss"] is not None:
                         raise MaplessRuntimeError("the replay did not read every scan")
@@ -300,6 +311,8 @@ def run_bench(
             "model": str(model_path),
             "repeats": repeats,
             "pinned": " ".join(pin) or "no (taskset not found)",
+            "bytecode": "cached (PYTHONPYCACHEPREFIX in the work folder; one untimed warm-up "
+            "run of each command)",
             "floor_scans_per_s_median": floor,
             "floor_with_startup_scans_per_s_median": statistics.median(floor_startup_rates),
             "mapless_end_to_end_scans_per_s_median": mapless,

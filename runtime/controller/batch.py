@@ -292,27 +292,36 @@ def on_scan_batch(
     distance = np.full(n, np.nan)
     if ctrl.goal is not None:
         distance = np.hypot(ctrl.goal[0] - px, ctrl.goal[1] - py)
-    verdicts = [
-        fault_ladder(
+    scan_faults = np.asarray(sectors.fault, dtype=np.bool_).reshape(n)
+    ages = stamps - ostamp
+    # Rows every check of the ladder passes, found with numpy (NaN compares False, so a NaN
+    # age or distance goes through the ladder itself); the ladder decides the others.
+    timeout = ctrl.config.odom_timeout_s
+    with np.errstate(invalid="ignore"):
+        clear = (
+            ~scan_faults
+            & has_pose
+            & (ages <= timeout)
+            & (ages >= -timeout)
+            & (distance > ctrl.config.goal_tolerance_m)
+        )
+    if geometry_error is not None or ctrl.goal_error is not None or ctrl.goal is None:
+        clear[:] = False
+    if any(e is not None for e in odom_errors):
+        clear &= np.array([e is None for e in odom_errors], dtype=np.bool_)
+    verdicts = [RUN] * n
+    for i in np.flatnonzero(~clear).tolist():
+        verdicts[i] = fault_ladder(
             ctrl.config,
             geometry_error=geometry_error,
-            scan_fault=fault_i,
+            scan_fault=bool(scan_faults[i]),
             goal_set=ctrl.goal is not None,
             goal_error=ctrl.goal_error,
-            pose_known=known_i,
-            odom_error=odom_error_i,
-            odom_age_s=age_i,
-            goal_distance_m=distance_i,
+            pose_known=bool(has_pose[i]),
+            odom_error=odom_errors[i],
+            odom_age_s=float(ages[i]),
+            goal_distance_m=float(distance[i]),
         )
-        for fault_i, known_i, odom_error_i, age_i, distance_i in zip(
-            np.asarray(sectors.fault, dtype=np.bool_).reshape(n).tolist(),
-            has_pose.tolist(),
-            odom_errors,
-            (stamps - ostamp).tolist(),
-            distance.tolist(),
-            strict=True,
-        )
-    ]
     states = [v[0] for v in verdicts]
     faults = [v[1] for v in verdicts]
     details = [v[2] for v in verdicts]

@@ -15,7 +15,7 @@ import logging
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -32,9 +32,11 @@ from mapless.runtime.replay.cdr import (
     twist_of,
 )
 from mapless.runtime.replay.messages import LASER_SCAN, ODOMETRY, TF_MESSAGE, TF_TOPICS, TWIST
-from mapless.runtime.replay.output_bag import OutputBag
 from mapless.runtime.replay.ros1_columns import Ros1Columns, read_ros1_columns
 from mapless.runtime.replay.table import StepTable
+
+if TYPE_CHECKING:
+    from mapless.runtime.replay.output_bag import OutputBag
 
 logger = logging.getLogger(__name__)
 
@@ -241,7 +243,6 @@ class ReplayLoop:
         stamps = c.scan_stamp_s.tolist()
         fields = c.scan_fields.tolist()
         counts = c.scan_count.tolist()
-        pose_list = pose_s.tolist()
         for a, end in zip(starts, [*starts[1:], n], strict=True):
             for b0 in range(a, end, REPLAY_BATCH):
                 b = min(b0 + REPLAY_BATCH, end)
@@ -254,7 +255,7 @@ class ReplayLoop:
                     stamps[b0:b],
                     c.ranges(b0, b, beams),
                     poses[b0:b],
-                    pose_list[b0:b],
+                    pose_s[b0:b],
                 )
 
     def _log_progress(self) -> None:
@@ -270,7 +271,7 @@ class ReplayLoop:
         stamps: list[float],
         ranges: npt.NDArray[np.float32],
         poses: npt.NDArray[np.float64],
-        pose_s: list[float],
+        pose_s: npt.NDArray[np.float64],
     ) -> BatchResult:
         """Scans of one geometry (``key``, as _on_scan forms it) through the controller, and
         their rows into the table; ``ranges``: (N, beams)."""
@@ -301,7 +302,7 @@ class ReplayLoop:
                 [row[1] for row in pending],
                 _join_ranges([row[2] for row in pending], self._pending_key[4]),
                 np.array([row[3] for row in pending], dtype=np.float64),
-                [row[4] for row in pending],
+                np.array([row[4] for row in pending], dtype=np.float64),
             )
         if self.out_bag is not None:  # everything recorded up to here, in recording order
             goal = self.controller.goal

@@ -40,7 +40,6 @@ from mapless.runtime.replay.loop import ReplayLoop
 from mapless.runtime.replay.mcap_crc import damaged_chunks_note
 from mapless.runtime.replay.messages import ODOMETRY
 from mapless.runtime.replay.outdir import atomic_out_dir
-from mapless.runtime.replay.output_bag import OutputBag
 from mapless.runtime.replay.summary import CMD_HOLD_S, align_recorded, json_safe, summarize_steps
 from mapless.runtime.replay.table import StepTable, write_steps_csv
 from mapless.runtime.version import __version__
@@ -247,6 +246,8 @@ class _BagReplay:
             controller.set_goal(*goal.xy)
             write_errors: tuple[type[BaseException], ...] = (OSError, *writer_errors())
             try:
+                from mapless.runtime.replay.output_bag import OutputBag  # with a bag only
+
                 out_bag = (
                     OutputBag(
                         tmp / "replay_bag",
