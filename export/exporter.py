@@ -218,7 +218,8 @@ def export_module(
     if target.is_dir():
         raise ExportError(f"output {target} is a directory; expected a .onnx file path")
     target.parent.mkdir(parents=True, exist_ok=True)
-    model = module_to_onnx(module, obs_dim=contract.obs_dim, hidden=contract.recurrent)
+    memory = {"hidden": contract.recurrent} if contract.recurrent else {}
+    model = module_to_onnx(module, obs_dim=contract.obs_dim, **memory)
     entries = md.build_metadata(
         contract=contract,
         exporter=EXPORTER,
