@@ -6,14 +6,17 @@ until its command arrives, over localhost DDS, for
 * ``mapless node`` in its own process, once per executor asked for (``--executors``), with a
   far goal so that the policy runs on every scan;
 * a bare rclpy relay (:mod:`mapless.bench.relay`, own process: subscribe scan -> publish
-  Twist), the floor any rclpy node pays.
+  Twist), the floor any rclpy node pays: once with rclpy's default SingleThreadedExecutor
+  (``relay``) and once with every other executor the node is measured with
+  (``relay_events``, ...).
 
 Every process is namespaced, so all run side by side on one domain and idle between their
 blocks; the blocks are interleaved (relay, node, relay, node, ...) and each target's p50/p99 is
 the median over its blocks. The node and the relay are pinned to one core, this process to the
-other (``taskset``). The ratio node p99 / relay p99 is the target (<= 1.5). It also times, in
-this process, the message conversion the node does (``ranges`` through the buffer protocol)
-against a per-beam loop.
+other (``taskset``). The ratio node p99 / relay p99, with the relay spinning the node's
+executor class (``ratios``; ``ratios_to_single_relay`` against the default relay), is the
+target (<= 1.5). It also times, in this process, the message conversion the node does
+(``ranges`` through the buffer protocol) against a per-beam loop.
 
 ``python -m mapless.bench.node_latency --model POLICY.onnx [--scans 2000] [--rate 50]`` is the
 older end-to-end measurement that ``mapless bench latency`` runs (one JSON line).
@@ -153,6 +156,11 @@ def measure_node_latency(
     round_trip: list[float] = []
     with SimRobotEndpoint(domain) as ep, NodeProcess(model_path, domain, params) as node:
         ep.wait_for_node(process=node)
+        # a first pose before the first scan, as measure_node does: odometry and scan travel
+        # on separate topics, so a scan right behind the very first odometry can overtake it
+        # on a loaded machine (then the node rightly answers no_odometry)
+        ep.publish_odom(0.0, 0.0, 0.0)
+        ep.spin_for(0.2)
         period = 1.0 / rate_hz
         t_next = time.monotonic() + period
         for k in range(n_scans):
@@ -268,21 +276,29 @@ def bench_node(
     params = {"goal_x": 30.0, "goal_y": 10.0, "odom_timeout": 10.0, "scan_timeout": 10.0}
     targets: list[_Target] = []
     try:
-        relay_cmd = [
-            sys.executable,
-            "-m",
-            "mapless.bench.relay",
-            "--ros-args",
-            "-r",
-            "__ns:=/bench_relay",
-        ]
-        targets.append(
-            _Target(
-                "relay",
-                "bench_relay",
-                NodeProcess(None, domain, command=_pinned(relay_cmd, target_core)),
+        # The relay spins rclpy's default SingleThreadedExecutor ("relay", what a bare
+        # rclpy.spin node gets) and, for every other executor the node is measured with, that
+        # executor too ("relay_events", ...): each node is judged against the relay that
+        # spins the same executor class.
+        for kind in relay_kinds(executors):
+            name = same_executor_relay(kind)
+            relay_cmd = [
+                sys.executable,
+                "-m",
+                "mapless.bench.relay",
+                "--executor",
+                kind,
+                "--ros-args",
+                "-r",
+                f"__ns:=/bench_{name}",
+            ]
+            targets.append(
+                _Target(
+                    name,
+                    f"bench_{name}",
+                    NodeProcess(None, domain, command=_pinned(relay_cmd, target_core)),
+                )
             )
-        )
         for kind in executors:
             cmd = node_command(
                 model, {**params, "executor": kind}, ros_args=("-r", f"__ns:=/bench_{kind}")
@@ -397,17 +413,28 @@ def bench_node(
             "lost": t.lost,
             "blocks": t.blocks,
         }
-    relay = result["targets"]["relay"]
-    result["ratios"] = {
-        name: {
-            "p50": r["p50_ms"] / relay["p50_ms"],
-            "p99": r["p99_ms"] / relay["p99_ms"],
-        }
-        for name, r in result["targets"].items()
-        if name != "relay"
-    }
+
+    def ratio(name: str, relay_name: str) -> dict[str, float]:
+        r, relay = result["targets"][name], result["targets"][relay_name]
+        return {"p50": r["p50_ms"] / relay["p50_ms"], "p99": r["p99_ms"] / relay["p99_ms"]}
+
+    nodes = [name for name in result["targets"] if name.startswith("node_")]
+    # the target: each node against the relay with the same executor class
+    result["ratios"] = {name: ratio(name, same_executor_relay(name[5:])) for name in nodes}
+    result["ratios_to_single_relay"] = {name: ratio(name, "relay") for name in nodes}
     result["target_p99_ratio"] = 1.5
     return result
+
+
+def relay_kinds(executors: tuple[str, ...]) -> list[str]:
+    """The relay's executors: always ``single`` (rclpy's default), then each other one the
+    node is measured with."""
+    return ["single", *(kind for kind in dict.fromkeys(executors) if kind != "single")]
+
+
+def same_executor_relay(kind: str) -> str:
+    """The target name of the relay spinning executor ``kind``."""
+    return "relay" if kind == "single" else f"relay_{kind}"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -447,11 +474,18 @@ def run(args: argparse.Namespace) -> int:
     )
     for name, r in result["targets"].items():
         ratio = result["ratios"].get(name)
-        tail = f"  ratio p50 {ratio['p50']:.2f}x  p99 {ratio['p99']:.2f}x" if ratio else ""
+        tail = (
+            f"  vs {same_executor_relay(name[5:])}: p50 {ratio['p50']:.2f}x  "
+            f"p99 {ratio['p99']:.2f}x"
+            if ratio
+            else ""
+        )
         print(
             f"  {name:<12} p50 {r['p50_ms']:7.3f} ms  p99 {r['p99_ms']:7.3f} ms  "
             f"lost {r['lost']}{tail}"
         )
+    for name, ratio in result["ratios_to_single_relay"].items():
+        print(f"  {name} vs relay (single): p50 {ratio['p50']:.2f}x  p99 {ratio['p99']:.2f}x")
     conv = result["conversion"]
     print(
         f"  ranges -> numpy: buffer protocol (the node) {conv['buffer_protocol_us']:.1f} us, "

@@ -21,15 +21,21 @@ def test_bench_node_measures_node_and_relay_interleaved(tmp_path: Path) -> None:
 
     policy = write_test_policy(tmp_path / "policy.onnx")
     result = bench_node(policy, executors=("events",), scans_per_block=10, blocks=2, rate_hz=50.0)
-    assert set(result["targets"]) == {"relay", "node_events"}
+    # the relay with rclpy's default executor, and with the node's executor class
+    assert set(result["targets"]) == {"relay", "relay_events", "node_events"}
     for name, target in result["targets"].items():
         assert target["lost"] == 0, (name, target)
         assert len(target["blocks"]) == 2 and all(b["n"] == 10 for b in target["blocks"])
         assert 0 < target["p50_ms"] <= target["p99_ms"] < 1000.0, (name, target)
     ratio = result["ratios"]["node_events"]
     assert math.isfinite(ratio["p50"]) and math.isfinite(ratio["p99"])
+    targets = result["targets"]
     assert ratio["p99"] == pytest.approx(
-        result["targets"]["node_events"]["p99_ms"] / result["targets"]["relay"]["p99_ms"]
+        targets["node_events"]["p99_ms"] / targets["relay_events"]["p99_ms"]
+    )
+    default = result["ratios_to_single_relay"]["node_events"]
+    assert default["p99"] == pytest.approx(
+        targets["node_events"]["p99_ms"] / targets["relay"]["p99_ms"]
     )
     conversion = result["conversion"]
     # The node reads ranges through the buffer protocol: far cheaper than a per-beam loop.

@@ -36,6 +36,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
@@ -133,6 +134,7 @@ class MaplessCore:
         self.controller = None
         self._entities: list[tuple[Callable[[Any], Any], Any]] = []
         self.cmd_pub: Any = None
+        self._cmd_msg: Any = None  # the Twist/TwistStamped refilled per command
         self.status_pub: Any = None
         self.wheel_pub: Any = None
         self.marker_pub: Any = None
@@ -193,6 +195,7 @@ class MaplessCore:
             float(p["control_period"]), fingerprint=self.contract.fingerprint
         )
         cmd_type = TwistStamped if p["cmd_vel_stamped"] else Twist
+        self._cmd_msg = None
         self.cmd_pub = self._add(self.create_publisher(cmd_type, str(p["cmd_vel_topic"]), reliable))
         self.wheel_pub = (
             self._add(self.create_publisher(Float64MultiArray, str(p["wheel_topic"]), reliable))
@@ -396,7 +399,6 @@ class MaplessCore:
             return
         t0 = time.perf_counter()
         now = self._now()
-        self.health.scans.tick(now)
         controller = self.controller
         if self.follower.active and controller.pose is not None:
             # The waypoints come from a validated path (finite, bounded): set directly, as
@@ -406,19 +408,25 @@ class MaplessCore:
         # which the contract reads through the buffer protocol (no per-beam Python loop;
         # measured by ``mapless bench node``).
         result = controller.on_scan(msg, now)
+        # The command leaves before any bookkeeping (docs/benchmarks.md, "ROS 2 node").
+        self.cmd_pub.publish(self._cmd_message(result.command))
+        latency = time.perf_counter() - t0
+        self.health.scans.tick(now)
         self.scan_count += 1
+        stamp = stamp_to_s(msg.header.stamp)
         if self._plan_error is not None:
             self._publish(
                 result,
                 "scan",
-                t0=t0,
-                scan_stamp=stamp_to_s(msg.header.stamp),
+                latency_s=latency,
+                scan_stamp=stamp,
                 state="fault",
                 fault=PLAN_REJECTED,
                 detail=self._plan_error,
+                command_sent=True,
             )
         else:
-            self._publish(result, "scan", t0=t0, scan_stamp=stamp_to_s(msg.header.stamp))
+            self._publish(result, "scan", latency_s=latency, scan_stamp=stamp, command_sent=True)
         if result.state is ControllerState.RUNNING:
             self.health.inference.add(result.inference_s)
         self.health.callback.add(time.perf_counter() - t0)
@@ -522,15 +530,20 @@ class MaplessCore:
     # ------------------------------------------------------------------ outputs
 
     def _cmd_message(self, command: WheelCommands) -> Any:
-        twist = Twist()
+        """The command as the configured message: one Twist (or TwistStamped) object of the
+        node's, refilled for every command (``publish`` serializes it at once, so reusing it
+        is safe and saves building three message objects per scan)."""
+        cmd = self._cmd_msg
+        if cmd is None:
+            stamped = bool(self._params["cmd_vel_stamped"])
+            cmd = self._cmd_msg = TwistStamped() if stamped else Twist()
+            if stamped:
+                cmd.header.frame_id = str(self._params["base_frame"])
+        twist = cmd.twist if type(cmd) is TwistStamped else cmd
         twist.linear.x = float(command.linear_x)
         twist.angular.z = float(command.angular_z)
-        if not self._params["cmd_vel_stamped"]:
-            return twist
-        cmd = TwistStamped()
-        cmd.header.stamp = self.get_clock().now().to_msg()
-        cmd.header.frame_id = str(self._params["base_frame"])
-        cmd.twist = twist
+        if twist is not cmd:
+            cmd.header.stamp = self.get_clock().now().to_msg()
         return cmd
 
     @staticmethod
@@ -544,7 +557,8 @@ class MaplessCore:
             zero_command(self.contract.robot), ControllerState.FAULT, Fault.NONE, "", 0.0
         )
         if self.controller is not None:  # the next step starts from rest, as after a fault
-            self.controller.prev_action[:] = 0.0
+            # a new array: the old one is also the last result's command.action
+            self.controller.prev_action = np.zeros(2, dtype=np.float64)
         self._publish(zero, trigger, fault=fault, detail=detail, state=state)
 
     def _publish(
@@ -552,18 +566,21 @@ class MaplessCore:
         result: StepResult,
         trigger: str,
         *,
-        t0: float | None = None,
+        latency_s: float | None = None,
         scan_stamp: float | None = None,
         fault: str | None = None,
         detail: str | None = None,
         state: str | None = None,
+        command_sent: bool = False,
     ) -> None:
-        # The command first: everything after it (the wheel message, the status, markers,
-        # diagnostics) no longer delays it (docs/benchmarks.md, "ROS 2 node").
-        self.cmd_pub.publish(self._cmd_message(result.command))
+        # The command first (unless the scan callback sent it already): everything after it
+        # (the wheel message, the status, markers, diagnostics) no longer delays it
+        # (docs/benchmarks.md, "ROS 2 node").
+        if not command_sent:
+            self.cmd_pub.publish(self._cmd_message(result.command))
         if self.wheel_pub is not None:
             self.wheel_pub.publish(self._wheel_message(result.command))
-        latency = None if t0 is None else time.perf_counter() - t0
+        latency = latency_s
         if self._odom_error and result.fault in (Fault.NO_ODOM, Fault.ODOM_STALE):
             detail = f"{result.detail}; {self._odom_error}"
         controller = self.controller
