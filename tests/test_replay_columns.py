@@ -195,3 +195,16 @@ def test_a_damaged_scan_falls_back_to_reading_message_by_message(tmp_path: Path)
     summary = replay_bag(broken, policy_onnx(), tmp_path / "out", opts)
     assert summary["n_scans"] == 19
     assert summary["data_loss"]["lost"] == 1
+
+
+def test_compressed_chunks_beyond_the_memory_cap_are_read_message_by_message(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from mapless.runtime.replay import ros1_columns
+
+    bag = write_ros1_bag(tmp_path / "lz4.bag", scenario(n=40), "LZ4")
+    with open_bag(bag) as reader:
+        scans = [c for c in reader.connections if c.topic == "/scan"]
+        assert read_ros1_columns(reader, scans, "/scan", None) is not None
+        monkeypatch.setattr(ros1_columns, "MAX_COLUMN_BYTES", 1000)
+        assert read_ros1_columns(reader, scans, "/scan", None) is None

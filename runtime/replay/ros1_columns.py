@@ -34,8 +34,9 @@ from mapless.runtime.replay.cdr import decode_odom_pose, decode_twist
 
 logger = logging.getLogger(__name__)
 
-#: Above this many bytes of chunk data (compressed) for the replayed topics, the bag is read
-#: message by message instead (the column-wise read holds the decompressed chunks in memory).
+#: Above this many bytes of decompressed chunks (BZ2, LZ4) the bag is read message by
+#: message instead: the column-wise read holds them until the scans are replayed
+#: (uncompressed chunks are used where they lie in the memory-mapped file).
 MAX_COLUMN_BYTES = 1 << 30
 
 _U8 = np.uint8
@@ -276,8 +277,6 @@ def _read(
         [0 if t == scan_topic else 1 if t == odom_topic else 2 for t in topic_of], dtype=np.int8
     )[which]
     positions = np.unique(chunk_pos)
-    if sum(chunks[int(p)].datasize for p in positions.tolist()) > MAX_COLUMN_BYTES:
-        return None
 
     is_scan = kind == 0
     n_scans = int(np.count_nonzero(is_scan))
@@ -291,6 +290,7 @@ def _read(
     # the messages of each chunk (several chunks when times overlap), read chunk by chunk
     # the file mapped, not read: uncompressed chunks are used where they lie
     whole = memoryview(mmap.mmap(bio.fileno(), 0, access=mmap.ACCESS_READ))
+    held = 0
     by_chunk = np.argsort(chunk_pos, kind="stable")
     bounds = np.searchsorted(chunk_pos[by_chunk], positions)
     for k, p in enumerate(positions.tolist()):
@@ -298,7 +298,12 @@ def _read(
         chunk = chunks[p]
         if chunk.datapos + chunk.datasize > len(whole):
             raise _Unsupported("chunk past the end of the file")
-        raw = chunk.decompressor(whole[chunk.datapos : chunk.datapos + chunk.datasize])
+        stored = whole[chunk.datapos : chunk.datapos + chunk.datasize]
+        raw = chunk.decompressor(stored)
+        if raw is not stored:  # a compressed chunk, decompressed into memory
+            held += len(raw)
+            if held > MAX_COLUMN_BYTES:
+                raise _Unsupported("more decompressed chunks than the column-wise read holds")
         buf, at, length = _chunk_records(raw, offset[rows], conn_ids[rows], t_ns[rows])
         scans = is_scan[rows]
         if scans.any():
