@@ -113,9 +113,17 @@ def test_a_policy_whose_batches_differ_runs_one_state_at_a_time() -> None:
     assert batch_module._ROWS_CHECKED[policy] is False
 
 
-def test_long_runs_of_policy_steps_settle_in_windows() -> None:
+@pytest.mark.parametrize("narrow", [False, True])
+def test_long_runs_of_policy_steps_settle_in_windows(
+    narrow: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Thousands of consecutive policy steps with the shipped ONNX policy: identical, and
-    far fewer onnxruntime calls than steps."""
+    far fewer onnxruntime calls than steps; also with the window narrowed at every call (as
+    for a policy that settles slowly), when rows beyond the window get new guesses."""
+    if narrow:
+        monkeypatch.setattr(batch_module, "SETTLE_EFFORT", 0)
+        monkeypatch.setattr(batch_module, "SETTLE_WARMUP", 0)
+        monkeypatch.setattr(batch_module, "SETTLE_WINDOW", 512)
     rng = np.random.default_rng(4)
     n, beams = 3000, 360
     ranges = rng.uniform(0.3, 3.0, (n, beams)).astype(np.float32)
@@ -133,6 +141,19 @@ def test_long_runs_of_policy_steps_settle_in_windows() -> None:
             return act(state, out)
 
         policy.act = counted  # type: ignore[method-assign]
+        io = policy.single_step_io
+
+        def counted_io(io: Any = io, calls: list[int] = calls) -> Any:
+            """The controller's one-state path runs the bound session, not act: count it."""
+            obs, action, run = io()
+
+            def run_counted() -> None:
+                calls[0] += 1
+                run()
+
+            return obs, action, run_counted
+
+        policy.single_step_io = counted_io  # type: ignore[method-assign]
         ctrl = Controller(policy)
         ctrl.set_goal(5.0, 5.0)
         steps: list[Any] = []

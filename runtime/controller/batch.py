@@ -490,10 +490,13 @@ def _run_policy_steps(
 #: Batched inference runs over windows of at most this many consecutive running steps
 #: (only the rows whose guess changed run again, so a wide window costs little).
 SETTLE_WINDOW = 8192
-#: A run whose rows keep changing (more than SETTLE_EFFORT runs per row settled and in the
-#: window) narrows its window, down to this many rows.
+#: A run whose rows keep changing (more than SETTLE_EFFORT evaluations per row settled,
+#: beyond SETTLE_WARMUP windows' worth: the first passes settle little while every row
+#: converges) narrows its window, down to SETTLE_MIN_WINDOW rows: a policy whose steps
+#: settle slowly then costs about what windows of 32 rows cost.
 SETTLE_MIN_WINDOW = 32
-SETTLE_EFFORT = 4
+SETTLE_EFFORT = 32
+SETTLE_WARMUP = 16
 #: How many rows of the first batched run are checked against one-row ``act`` calls.
 _INDEPENDENCE_CHECKS = 4
 
@@ -638,6 +641,8 @@ def _settle_run(
     command = np.empty((k, ACTION_DIM), dtype=np.float64)
     command32 = np.empty((k, ACTION_DIM), dtype=np.float32)
     fresh = np.zeros(k, dtype=np.bool_)  # out[j] is the output for the input guess[j]
+    nonfinite = np.zeros(k, dtype=np.bool_)  # out[j] is not finite
+    share = np.zeros(k)  # per row: its share of the time of the call that last ran it
     done = seen = 0  # rows settled; rows run at least once
     window, effort = SETTLE_WINDOW, 0
     while done < k:
@@ -647,43 +652,52 @@ def _settle_run(
                 guess[seen:end] = command32[seen - 1]
             seen = end
         rows = done + np.flatnonzero(~fresh[done:end])
-        effort += rows.size
-        x = x_run[rows]
-        x[:, cols] = guess[rows]
-        t0 = clock()
-        try:
-            y = np.asarray(act(x), dtype=np.float32)
-        except Exception:  # the one-step loop names the failure and stops the robot
-            return a + done, p64
-        dt = clock() - t0
-        if y.shape != (rows.size, ACTION_DIM) or not _rows_agree(ctrl, x, y):
-            return a + done, p64
-        out[rows] = y
-        c = commanded_actions(y, robot)
-        command[rows] = c
-        command32[rows] = c
-        fresh[rows] = True
-        # each row's new guess: its predecessor's commanded action; run again if it changed
-        new = command32[done : end - 1]
-        changed = (_bits(new) != _bits(guess[done + 1 : end])).any(axis=1)
-        guess[done + 1 : end] = new
-        fresh[done + 1 : end] &= ~changed
+        dt = 0.0  # (no row to run: rows beyond a narrowed window whose inputs held)
+        if rows.size:
+            effort += rows.size
+            x = x_run[rows]
+            x[:, cols] = guess[rows]
+            t0 = clock()
+            try:
+                y = np.asarray(act(x), dtype=np.float32)
+            except Exception:  # the one-step loop names the failure and stops the robot
+                return a + done, p64
+            dt = clock() - t0
+            if y.shape != (rows.size, ACTION_DIM) or not _rows_agree(ctrl, x, y):
+                return a + done, p64
+            share[rows] = dt / rows.size
+            out[rows] = y
+            c = commanded_actions(y, robot)
+            command[rows] = c
+            c32 = c.astype(np.float32)
+            command32[rows] = c32
+            fresh[rows] = True
+            nonfinite[rows] = ~np.isfinite(y).all(axis=1)
+            # each row run gives its successor (in the window or not) a new guess, its commanded
+            # action; the successor runs again if that changed its guess
+            succ = rows + 1
+            if succ[-1] == k:
+                succ, c32 = succ[:-1], c32[:-1]
+            changed = (_bits(c32) != _bits(guess[succ])).any(axis=1)
+            guess[succ] = c32
+            fresh[succ[changed]] = False
         # rows settle up to the first that must run again, or the first non-finite action
         bad = ~fresh[done:end]
-        bad[1:] |= ~np.isfinite(out[done : end - 1]).all(axis=1)
+        bad[1:] |= nonfinite[done : end - 1]
         first = np.flatnonzero(bad)
         m = int(first[0]) if first.size else end - done  # rows with exact inputs (>= 1)
-        settled = m if np.isfinite(out[done + m - 1]).all() else m - 1  # ... a finite action
+        settled = m - 1 if nonfinite[done + m - 1] else m  # ... and a finite action
         if settled:
             rows_s = slice(a + done, a + done + settled)
             obs[rows_s, cols] = guess[done : done + settled]
             raw_actions[rows_s] = out[done : done + settled]
             running[rows_s] = True
-            inference[rows_s] = dt / settled
+            # the call that settled them, shared; without one, each row's share of its last
+            inference[rows_s] = dt / settled if dt else share[done : done + settled]
             p64 = command[done + settled - 1].copy()
         if settled < m:  # a non-finite action: the one-step loop makes it a policy fault
             return a + done + settled, p64
         done += settled
-        if effort > SETTLE_EFFORT * (done + window) and window > SETTLE_MIN_WINDOW:
+        if effort > SETTLE_EFFORT * done + SETTLE_WARMUP * window and window > SETTLE_MIN_WINDOW:
             window = max(window // 4, SETTLE_MIN_WINDOW)  # slow to settle: fewer rows at once
     return b, p64
