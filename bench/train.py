@@ -28,8 +28,21 @@ from mapless.bench.machine import cpu_model
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", default="paper", help="scenario (default paper)")
-    parser.add_argument("--arch", default="residual", choices=("residual", "vanilla", "plain"))
+    parser.add_argument(
+        "--recipe",
+        default=None,
+        help="benchmark a training recipe (mapless train --recipe; make train: transfer): its "
+        "scenario, reward, randomization, sensor, sim workers and model unless given",
+    )
+    parser.add_argument(
+        "--scenario", default=None, help="scenario (default paper, or the recipe's)"
+    )
+    parser.add_argument(
+        "--arch",
+        default=None,
+        choices=("residual", "vanilla", "plain"),
+        help="default residual, or the recipe's",
+    )
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument(
         "--updates", type=int, default=20, help="PPO updates for the throughput run (default 20)"
@@ -41,8 +54,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--time-budget", type=float, default=1200.0, help="limit of the --to-target run (s)"
     )
-    parser.add_argument("--sensor", default="lds01", help="simulated LiDAR (lds01_frontal: faster)")
-    parser.add_argument("--sim-workers", type=int, default=1, help="simulator worker processes")
+    parser.add_argument(
+        "--sensor",
+        default=None,
+        help="simulated LiDAR (default lds01, or the recipe's; lds01_frontal: faster)",
+    )
+    parser.add_argument(
+        "--sim-workers",
+        type=int,
+        default=None,
+        help="simulator worker processes (default 1, or the recipe's)",
+    )
     parser.add_argument("--num-envs", type=int, default=None, help="override ppo.num_envs")
     parser.add_argument("--out", metavar="JSON", help="write the results here")
     parser.add_argument(
@@ -201,21 +223,29 @@ def _version(dist: str) -> str:
     return version(dist)
 
 
+def _base_config(args: argparse.Namespace) -> Any:
+    """The config the options apply to: ``--config``, else ``--recipe``, else the defaults."""
+    from mapless.train.config import TrainConfig
+    from mapless.train.recipes import recipe_config
+
+    if args.config:
+        return TrainConfig.load(args.config)
+    return recipe_config(args.recipe) if args.recipe else TrainConfig()
+
+
 def _config(args: argparse.Namespace, run_dir: Path, **overrides: Any) -> Any:
     import dataclasses
 
-    from mapless.train.config import TrainConfig
-
-    base = TrainConfig.load(args.config) if args.config else TrainConfig()
-    model = dataclasses.replace(base.model, arch=args.arch)
+    base = _base_config(args)
+    model = dataclasses.replace(base.model, arch=args.arch or base.model.arch)
     ppo = base.ppo
     if args.num_envs:
         ppo = dataclasses.replace(ppo, num_envs=args.num_envs)
     fields = dict(
         ppo=ppo,
-        sensor=args.sensor,
-        sim_workers=args.sim_workers,
-        scenario=args.scenario,
+        sensor=args.sensor or base.sensor,
+        sim_workers=args.sim_workers or base.sim_workers,
+        scenario=args.scenario or base.scenario,
         seed=args.seed,
         run_dir=str(run_dir),
         progress=False,
@@ -232,11 +262,15 @@ def run(args: argparse.Namespace) -> int:
 
     from mapless.train.trainer import train
 
+    chosen = _config(args, Path("unused"))
     results: dict[str, Any] = {
-        "scenario": args.scenario,
-        "arch": args.arch,
-        "sensor": args.sensor,
-        "sim_workers": args.sim_workers,
+        "recipe": args.recipe,
+        "scenario": chosen.scenario,
+        "arch": chosen.model.arch,
+        "sensor": chosen.sensor,
+        "reward": chosen.reward,
+        "domain_randomization": chosen.domain_randomization,
+        "sim_workers": chosen.sim_workers,
         "machine": f"{platform.machine()}, {os.cpu_count()} cpus",
         "load_avg_at_start": os.getloadavg()[0],
         "cpu_model": cpu_model(),
