@@ -10,6 +10,7 @@ from mapless.runtime.clearance import ClearanceCap
 from mapless.runtime.contract import Contract
 from mapless.runtime.errors import MaplessRuntimeError
 from mapless.runtime.history import check_history
+from mapless.runtime.memory import check_recurrent
 from mapless.sim.errors import SimError
 from mapless.sim.randomization import Randomization
 from mapless.sim.rewards import REWARDS
@@ -48,6 +49,10 @@ class SimConfig:
         goal_tolerance_m: the goal is reached within this distance (paper: d_g = 0.2 m).
         min_goal_distance_m, max_goal_distance_m: straight-line start-goal distance range.
         max_path_ratio: goals need a collision-free path ≤ this × the straight line.
+        hard_goal_fraction: training option: this fraction of the episodes draws its start
+            and goal from the hard class of :mod:`mapless.sim.hardgoals` (goal out of line of
+            sight, path ratio ≥ ``hard_min_path_ratio``); 0 (default): uniform sampling.
+        hard_min_path_ratio: the hard class's smallest geodesic / straight-line ratio.
         randomization: domain randomization ("off", "training", dict or Randomization).
         moving_obstacles: number of moving pillars per episode (0 = none).
         moving_obstacle_speed_mps, moving_obstacle_radius_m: their speed and size.
@@ -57,6 +62,8 @@ class SimConfig:
             applied to every action (``mapless.runtime.clearance``); None: no cap.
         history: contract variant: observations are the last ``history`` states stacked,
             oldest first (``mapless.runtime.history``); 1: the paper's 14-value state.
+        recurrent: contract variant: the policy is recurrent with this hidden size
+            (``mapless.runtime.memory``; the simulator's observations do not change); 0: off.
     """
 
     scenario: str = "paper"
@@ -75,6 +82,8 @@ class SimConfig:
     min_goal_distance_m: float | None = None
     max_goal_distance_m: float | None = None
     max_path_ratio: float = 1.5
+    hard_goal_fraction: float = 0.0
+    hard_min_path_ratio: float = 1.2
     randomization: Any = None
     moving_obstacles: int = 0
     moving_obstacle_speed_mps: float = 0.2
@@ -82,6 +91,7 @@ class SimConfig:
     substeps: int = 4
     clearance_cap: tuple[float, float] | None = None
     history: int = 1
+    recurrent: int = 0
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -96,6 +106,13 @@ class SimConfig:
             raise SimError(f"episodes_per_layout must be >= 1, got {self.episodes_per_layout}")
         if self.substeps < 1:
             raise SimError(f"substeps must be >= 1, got {self.substeps}")
+        if not 0.0 <= self.hard_goal_fraction <= 1.0:
+            raise SimError(f"hard_goal_fraction must be in [0, 1], got {self.hard_goal_fraction}")
+        if not 1.0 <= self.hard_min_path_ratio <= self.max_path_ratio:
+            raise SimError(
+                "hard_min_path_ratio must be in [1, max_path_ratio "
+                f"{self.max_path_ratio}], got {self.hard_min_path_ratio}"
+            )
         defaults = SCENARIO_DEFAULTS[self.scenario]
         for key, value in defaults.items():
             if getattr(self, key) is None:
@@ -117,6 +134,8 @@ class SimConfig:
             out["clearance"] = ClearanceCap(d_stop, d_slow)
         if self.history != 1:
             out["history"] = check_history(self.history)
+        if self.recurrent != 0:
+            out["recurrent"] = check_recurrent(self.recurrent)
         return out
 
     @property
@@ -148,10 +167,12 @@ class SimConfig:
 
 def contract_variant_options(contract: Contract) -> dict[str, Any]:
     """The :class:`SimConfig` options that make the simulator run ``contract``'s variants
-    (clearance cap, history); empty for the default contract."""
+    (clearance cap, history, recurrent); empty for the default contract."""
     out: dict[str, Any] = {}
     if contract.clearance is not None:
         out["clearance_cap"] = (contract.clearance.d_stop_m, contract.clearance.d_slow_m)
     if contract.history != 1:
         out["history"] = contract.history
+    if contract.recurrent:
+        out["recurrent"] = contract.recurrent
     return out

@@ -47,6 +47,10 @@ class TrainConfig:
             gives the same sectors as ``lds01`` (360 beams) at about twice the speed.
         episodes_per_layout: procedural training envs keep their layout for this many
             episodes (new start and goal each time): fewer layout builds per step.
+        hard_goal_fraction: hard-case sampling (training envs only): this fraction of the
+            training episodes has its goal out of line of sight with a path ratio (geodesic /
+            straight line) of at least hard_min_path_ratio (mapless.sim.hardgoals); 0: uniform.
+        hard_min_path_ratio: smallest path ratio of a hard-case episode.
         sim_workers: training env worker processes (2: half the worlds on the second core;
             identical results).
         final_eval_episodes: held-out episodes evaluated at the end (0: skip).
@@ -79,6 +83,8 @@ class TrainConfig:
     reward: str = "shaped"
     sensor: str = "lds01"
     episodes_per_layout: int = 1
+    hard_goal_fraction: float = 0.0
+    hard_min_path_ratio: float = 1.2
     sim_workers: int = 1
     final_eval_episodes: int = 200
     final_eval_maps: bool = False
@@ -111,10 +117,14 @@ class TrainConfig:
             out["clearance_cap"] = (self.clearance_stop_m, self.clearance_slow_m)
         if self.history != 1:
             out["history"] = self.history
+        if self.model.recurrent:
+            out["recurrent"] = self.model.recurrent
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        out = asdict(self)
+        out["model"] = self.model.to_dict()  # ``recurrent`` only when set
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
@@ -229,8 +239,9 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig | None = None) 
     """Apply the options the user gave (non-None) on top of ``base`` (default: defaults)."""
     data = (base or TrainConfig()).to_dict()
     given = {k: v for k, v in vars(args).items() if v is not None}
+    model_fields = {f.name for f in dataclasses.fields(ModelConfig)}
     for key in list(given):
-        if key in data["model"] and key not in SKIP_MODEL_FIELDS:
+        if key in model_fields and key not in SKIP_MODEL_FIELDS:
             data["model"][key] = given[key]
         elif key in data["ppo"]:
             data["ppo"][key] = given[key]
