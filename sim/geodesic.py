@@ -24,7 +24,7 @@ import numpy.typing as npt
 
 from mapless.sim.kernels import use_numba
 from mapless.sim.layout import Layout
-from mapless.sim.sampling import coarsen, wavefront
+from mapless.sim.sampling import coarse_clear, wavefront
 
 F64 = npt.NDArray[np.float64]
 Bool = npt.NDArray[np.bool_]
@@ -147,7 +147,7 @@ def distances_at(fields: list[GoalField | None], xy: list[list[float]]) -> F64:
 def clear_grid(layout: Layout, radius_m: float) -> tuple[Bool, float]:
     """The coarse grid of cells where a disk of ``radius_m`` is clear, and its cell size."""
     factor = max(1, round(FIELD_RES_M / layout.grid_res))
-    return coarsen(layout.clear(radius_m), factor), layout.grid_res * factor
+    return coarse_clear(layout.clear(radius_m), factor), layout.grid_res * factor
 
 
 def goal_field(layout: Layout, goal: npt.ArrayLike, radius_m: float) -> GoalField | None:

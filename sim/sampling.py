@@ -158,8 +158,38 @@ def coarsen(clear: Bool, factor: int) -> Bool:
         return clear
     h, w = clear.shape
     hh, ww = h // factor, w // factor
-    c = clear[: hh * factor, : ww * factor].reshape(hh, factor, ww, factor)
-    return np.asarray(c.all(axis=(1, 3)), dtype=bool)
+    # the AND of the factor² strided views: what .all() over the (factor, factor) blocks of a
+    # reshape gives, without numpy's slow reduction over two inner axes
+    out = clear[0 : hh * factor : factor, 0 : ww * factor : factor].copy()
+    for dy in range(factor):
+        for dx in range(factor):
+            if dy or dx:
+                out &= clear[dy : hh * factor : factor, dx : ww * factor : factor]
+    return out
+
+
+#: coarse_clear's results: id(fine grid) -> (the fine grid, factor, the coarse grid)
+_COARSE: OrderedDict[tuple[int, int], tuple[Bool, Bool]] = OrderedDict()
+_COARSE_MAX = 256
+
+
+def coarse_clear(clear: Bool, factor: int) -> Bool:
+    """:func:`coarsen` of a grid that does not change (``Layout.clear``'s cached grids),
+    cached: a layout's sampler and every geodesic field of its episodes share one coarse
+    grid. The result is read-only."""
+    key = (id(clear), factor)
+    hit = _COARSE.get(key)
+    if hit is not None and hit[0] is clear:
+        _COARSE.move_to_end(key)
+        return hit[1]
+    coarse = coarsen(clear, factor)
+    if coarse is clear:
+        return clear
+    coarse.setflags(write=False)
+    _COARSE[key] = (clear, coarse)
+    while len(_COARSE) > _COARSE_MAX:
+        _COARSE.popitem(last=False)
+    return coarse
 
 
 def wavefront(
@@ -237,12 +267,12 @@ class StartGoalSampler:
             )
         self.centers = _cell_centers(layout, self.clear_idx)
         self.factor = max(1, round(0.1 / layout.grid_res))
-        self.coarse = coarsen(self.clear, self.factor)
+        self.coarse = coarse_clear(self.clear, self.factor)
         # Layouts used for many episodes (paper, easy) cache a coarse (0.2 m) path-length
         # field per start cell: after warm-up most non-line-of-sight goals cost one lookup.
         # The coarse test is conservative; when it fails, the exact test below decides.
         self.field_factor = 2 * self.factor
-        self.field_grid = coarsen(self.clear, self.field_factor)
+        self.field_grid = coarse_clear(self.clear, self.field_factor)
         self.cache_fields = cache_fields and self.field_grid.size <= 40_000
         self.max_fields = max(16, self.FIELD_CACHE_BYTES // max(4 * self.field_grid.size, 1))
         self.fields: OrderedDict[tuple[int, int], npt.NDArray[np.float32]] = OrderedDict()

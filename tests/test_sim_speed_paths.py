@@ -278,3 +278,20 @@ def test_compiled_noisy_motion_equals_the_array_code(odom_is_truth: bool) -> Non
         else:
             np.testing.assert_allclose(speeds_k, speeds, rtol=0, atol=1e-12)
             assert np.abs(odoms_k[-1] - poses_k[-1]).max() > 1e-3  # slip: odometry drifts
+
+
+def test_coarsen_is_the_block_minimum_and_coarse_grids_are_shared() -> None:
+    rng = np.random.default_rng(12)
+    for _ in range(200):
+        h, w = (int(v) for v in rng.integers(1, 50, 2))
+        factor = int(rng.integers(1, 6))
+        grid = rng.random((h, w)) < rng.uniform(0.6, 0.99)
+        hh, ww = h // factor, w // factor
+        blocks = grid[: hh * factor, : ww * factor].reshape(hh, factor, ww, factor)
+        expected = blocks.all(axis=(1, 3)) if factor > 1 else grid
+        assert np.array_equal(sampling.coarsen(grid, factor), expected), (h, w, factor)
+    layout = procedural_layout(21)
+    clear = layout.clear(0.184)
+    first = sampling.coarse_clear(clear, 2)
+    assert sampling.coarse_clear(layout.clear(0.184), 2) is first  # one grid per layout
+    assert not first.flags.writeable and np.array_equal(first, sampling.coarsen(clear, 2))
