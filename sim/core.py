@@ -113,6 +113,10 @@ _EPISODE_OPTIONS = (
 )
 #: the draws when no per-episode option is on
 _NO_EPISODE_DRAWS = dict.fromkeys(_EPISODE_OPTIONS, 0.0)
+#: read-only (1,) flag arrays for the one-env reward inputs: _FLAG1[False], _FLAG1[True]
+_FLAG1 = (np.zeros(1, dtype=bool), np.ones(1, dtype=bool))
+for _flag in _FLAG1:
+    _flag.setflags(write=False)
 
 
 class BatchSim:
@@ -548,7 +552,7 @@ class BatchSim:
             geo.footprints,
             geo.footprint_radius,
         )
-        if collided.any():
+        if np.count_nonzero(collided):  # (cheaper than .any() on a few envs)
             self.wheels[collided] = 0.0
         self.pose = final_pose
         self.odom = final_odom
@@ -594,9 +598,9 @@ class BatchSim:
             RewardInputs(
                 prev_distance=prev_distance,
                 distance=distance,
-                reached=np.array([reached]),
-                collided=np.array([collided]),
-                timed_out=np.array([timed_out]),
+                reached=_FLAG1[reached],
+                collided=_FLAG1[collided],
+                timed_out=_FLAG1[timed_out],
                 steps=self.steps,
                 max_steps=self.max_steps,
                 min_range=np.minimum.reduce(sectors, axis=1, dtype=np.float64),

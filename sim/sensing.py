@@ -93,6 +93,14 @@ class Sensing:
         #: the float32 reading limits of the contract's per-scan path, computed once
         self._limits = reading_limits(s.range_min_m, s.range_max_m, spec.max_range_m)
         self._cos_sin = _beam_cos_sin(s.n_beams, s.angle_increment_rad)
+        #: the scan kernel's float arguments: mount x, y, yaw of beam 0, increment, limit
+        self._scan_floats = (
+            float(s.mount_x_m),
+            float(s.mount_y_m),
+            float(s.mount_yaw_rad + s.angle_min_rad),
+            float(s.angle_increment_rad),
+            math.inf if self.randomized else float(s.range_max_m),
+        )
 
     def scan(self, pose: F64, segs: F64, circs: F64, envs: I64) -> F32:
         """Simulated LaserScan ranges (after sensor randomization) of the listed envs, from
@@ -101,19 +109,20 @@ class Sensing:
         full = envs.size == self.n
         if self.compiled:
             ck, sk = self._cos_sin
+            mount_x, mount_y, yaw_offset, increment, limit = self._scan_floats
             ranges = scan_compiled(
                 np.ascontiguousarray(pose),
-                float(s.mount_x_m),
-                float(s.mount_y_m),
-                float(s.mount_yaw_rad + s.angle_min_rad),
+                mount_x,
+                mount_y,
+                yaw_offset,
                 self.mount_error if full else self.mount_error[envs],
                 s.n_beams,
-                float(s.angle_increment_rad),
+                increment,
                 segs,
                 circs,
                 ck,
                 sk,
-                math.inf if self.randomized else float(s.range_max_m),
+                limit,
             )
             return self.sensor_model(ranges, envs) if self.randomized else ranges
         yaw = pose[:, 2]
