@@ -17,10 +17,12 @@ import numpy.typing as npt
 
 from mapless.runtime.contract import (
     Contract,
+    OneScanSectors,
     SectorSpec,
     build_state,
     build_states,
     compute_sectors_batch,
+    padded_sector_index,
     reading_limits,
     sector_layout,
     sectors_from_ranges,
@@ -92,6 +94,9 @@ class Sensing:
         self.compiled = use_numba()
         #: the float32 reading limits of the contract's per-scan path, computed once
         self._limits = reading_limits(s.range_min_m, s.range_max_m, spec.max_range_m)
+        #: one scan: the controller's per-scan reduction (index matrix and buffers built once)
+        index = padded_sector_index(self.layout) if self.layout.order.size else None
+        self._one_scan = OneScanSectors(index, *self._limits) if index is not None else None
         self._cos_sin = _beam_cos_sin(s.n_beams, s.angle_increment_rad)
         #: the scan kernel's float arguments: mount x, y, yaw of beam 0, increment, limit
         self._scan_floats = (
@@ -194,7 +199,9 @@ class Sensing:
             # the batch row exactly, tests/test_contract_properties.py), with the limits of
             # reading_limits computed once (sectors_one_scan, as the controller does)
             row = observed[0]
-            if self.layout.order.size and row.dtype == np.float32:
+            if self._one_scan is not None and row.dtype == np.float32:
+                one = self._one_scan(row)  # what the robot's controller runs per scan
+            elif self.layout.order.size and row.dtype == np.float32:
                 one = sectors_one_scan(row, self.layout, *self._limits)
             else:
                 one = sectors_from_ranges(
