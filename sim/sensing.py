@@ -195,9 +195,9 @@ class Sensing:
             self.ranges[envs] = observed
         s = self.sensor
         if envs.size == 1:
-            # one scan: the contract's per-scan path (what compute_sectors runs; it equals
-            # the batch row exactly, tests/test_contract_properties.py), with the limits of
-            # reading_limits computed once (sectors_one_scan, as the controller does)
+            # one scan: the contract's per-scan path (OneScanSectors, as the controller runs
+            # it; it equals the batch row exactly, tests/test_contract_properties.py and
+            # tests/test_contract_perscan.py), with the limits of reading_limits computed once
             row = observed[0]
             if self._one_scan is not None and row.dtype == np.float32:
                 one = self._one_scan(row)  # what the robot's controller runs per scan
