@@ -17,10 +17,12 @@ import numpy.typing as npt
 
 from mapless.runtime.contract import (
     Contract,
+    OneScanSectors,
     SectorSpec,
     build_state,
     build_states,
     compute_sectors_batch,
+    padded_sector_index,
     reading_limits,
     sector_layout,
     sectors_from_ranges,
@@ -92,7 +94,18 @@ class Sensing:
         self.compiled = use_numba()
         #: the float32 reading limits of the contract's per-scan path, computed once
         self._limits = reading_limits(s.range_min_m, s.range_max_m, spec.max_range_m)
+        #: one scan: the controller's per-scan reduction (index matrix and buffers built once)
+        index = padded_sector_index(self.layout) if self.layout.order.size else None
+        self._one_scan = OneScanSectors(index, *self._limits) if index is not None else None
         self._cos_sin = _beam_cos_sin(s.n_beams, s.angle_increment_rad)
+        #: the scan kernel's float arguments: mount x, y, yaw of beam 0, increment, limit
+        self._scan_floats = (
+            float(s.mount_x_m),
+            float(s.mount_y_m),
+            float(s.mount_yaw_rad + s.angle_min_rad),
+            float(s.angle_increment_rad),
+            math.inf if self.randomized else float(s.range_max_m),
+        )
 
     def scan(self, pose: F64, segs: F64, circs: F64, envs: I64) -> F32:
         """Simulated LaserScan ranges (after sensor randomization) of the listed envs, from
@@ -101,19 +114,20 @@ class Sensing:
         full = envs.size == self.n
         if self.compiled:
             ck, sk = self._cos_sin
+            mount_x, mount_y, yaw_offset, increment, limit = self._scan_floats
             ranges = scan_compiled(
                 np.ascontiguousarray(pose),
-                float(s.mount_x_m),
-                float(s.mount_y_m),
-                float(s.mount_yaw_rad + s.angle_min_rad),
+                mount_x,
+                mount_y,
+                yaw_offset,
                 self.mount_error if full else self.mount_error[envs],
                 s.n_beams,
-                float(s.angle_increment_rad),
+                increment,
                 segs,
                 circs,
                 ck,
                 sk,
-                math.inf if self.randomized else float(s.range_max_m),
+                limit,
             )
             return self.sensor_model(ranges, envs) if self.randomized else ranges
         yaw = pose[:, 2]
@@ -181,11 +195,13 @@ class Sensing:
             self.ranges[envs] = observed
         s = self.sensor
         if envs.size == 1:
-            # one scan: the contract's per-scan path (what compute_sectors runs; it equals
-            # the batch row exactly, tests/test_contract_properties.py), with the limits of
-            # reading_limits computed once (sectors_one_scan, as the controller does)
+            # one scan: the contract's per-scan path (OneScanSectors, as the controller runs
+            # it; it equals the batch row exactly, tests/test_contract_properties.py and
+            # tests/test_contract_perscan.py), with the limits of reading_limits computed once
             row = observed[0]
-            if self.layout.order.size and row.dtype == np.float32:
+            if self._one_scan is not None and row.dtype == np.float32:
+                one = self._one_scan(row)  # what the robot's controller runs per scan
+            elif self.layout.order.size and row.dtype == np.float32:
                 one = sectors_one_scan(row, self.layout, *self._limits)
             else:
                 one = sectors_from_ranges(
